@@ -1,0 +1,1 @@
+"""Animation file formats: one module per format, each an encode/decode pair of plain data."""

@@ -1,0 +1,162 @@
+"""BVH (Biovision hierarchy) motion files.
+
+On reading, the file's up axis is turned into our Z-up world and its units into metres
+(``metres_per_unit``: 0.01 for centimetres, 0.056444 for CMU's ASF units). End sites
+become joints named ``<parent>_end`` with identity rotations. Translation channels on
+joints other than the root are read as that joint's rest offset (their median): a Clip
+animates rotations and the root position only.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from physcap.errors import FormatError
+from physcap.geometry import R_ZUP_YUP, change_basis, matrix_to_quat
+from physcap.records import Clip, Skeleton
+
+_ROTATION_CHANNELS = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
+_POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
+_UP_AXES = {"y": R_ZUP_YUP, "z": np.eye(3)}
+
+
+@dataclass
+class _Joint:
+    name: str
+    parent: int
+    offset: list[float]
+    channels: list[str] = field(default_factory=list)
+    first_channel: int = 0
+
+
+def _parse_hierarchy(tokens: list[str], lines: list[int]) -> tuple[list[_Joint], int]:
+    """Joints in file order and the index of the token after the hierarchy."""
+    joints: list[_Joint] = []
+    stack: list[int] = []
+    n_channels = 0
+    i = 1  # after "HIERARCHY"
+
+    def expect(word: str) -> None:
+        if i >= len(tokens) or tokens[i] != word:
+            found = tokens[i] if i < len(tokens) else "end of file"
+            raise FormatError(f"line {lines[min(i, len(lines) - 1)]}: expected {word!r}, found {found!r}")
+
+    while i < len(tokens) and tokens[i] != "MOTION":
+        word = tokens[i]
+        if word in ("ROOT", "JOINT") or (word == "End" and tokens[i + 1 : i + 2] == ["Site"]):
+            if word == "ROOT" and joints:
+                raise FormatError(f"line {lines[i]}: this reader takes one ROOT per file")
+            if word != "ROOT" and not stack:
+                raise FormatError(f"line {lines[i]}: {word} outside a ROOT")
+            parent = stack[-1] if stack else -1
+            name = f"{joints[parent].name}_end" if word == "End" else tokens[i + 1]
+            i += 2
+            expect("{")
+            i += 1
+            expect("OFFSET")
+            try:
+                offset = [float(v) for v in tokens[i + 1 : i + 4]]
+            except ValueError as exc:
+                raise FormatError(f"line {lines[i]}: OFFSET needs three numbers") from exc
+            if len(offset) != 3:
+                raise FormatError(f"line {lines[i]}: OFFSET needs three numbers")
+            joint = _Joint(name, parent, offset, first_channel=n_channels)
+            i += 4
+            if word != "End":
+                expect("CHANNELS")
+                try:
+                    count = int(tokens[i + 1])
+                except (ValueError, IndexError) as exc:
+                    raise FormatError(f"line {lines[i]}: CHANNELS needs a count") from exc
+                joint.channels = tokens[i + 2 : i + 2 + count]
+                unknown = set(joint.channels) - set(_ROTATION_CHANNELS) - set(_POSITION_CHANNELS)
+                if unknown or len(joint.channels) != count:
+                    raise FormatError(f"line {lines[i]}: bad CHANNELS for joint {name!r}")
+                n_channels += count
+                i += 2 + count
+            joints.append(joint)
+            stack.append(len(joints) - 1)
+        elif word == "}":
+            if not stack:
+                raise FormatError(f"line {lines[i]}: unbalanced '}}'")
+            stack.pop()
+            i += 1
+        else:
+            raise FormatError(f"line {lines[i]}: unexpected {word!r} in HIERARCHY")
+    if stack:
+        raise FormatError("HIERARCHY: a joint block is not closed")
+    if not joints:
+        raise FormatError("HIERARCHY: no ROOT joint")
+    if i >= len(tokens):
+        raise FormatError("no MOTION section")
+    return joints, i
+
+
+def loads(text: str, *, metres_per_unit: float = 0.01, up: str = "y") -> Clip:
+    """Parse BVH text into a Clip in the Z-up, metre world frame."""
+    if up not in _UP_AXES:
+        raise FormatError(f"up axis must be one of {sorted(_UP_AXES)}, got {up!r}")
+    tokens: list[str] = []
+    lines: list[int] = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        words = line.split()
+        tokens += words
+        lines += [number] * len(words)
+    if not tokens or tokens[0] != "HIERARCHY":
+        raise FormatError("not a BVH file: it does not start with HIERARCHY")
+    joints, i = _parse_hierarchy(tokens, lines)
+    header = " ".join(tokens[i : i + 6])
+    match = re.fullmatch(r"MOTION Frames: (\d+) Frame Time: (\S+)", header)
+    if not match:
+        raise FormatError(f"line {lines[i]}: expected 'MOTION Frames: N Frame Time: T'")
+    n_frames, frame_time = int(match[1]), float(match[2])
+    if n_frames == 0:
+        raise FormatError("BVH has no frames")
+    if not frame_time > 0.0:
+        raise FormatError(f"line {lines[i]}: Frame Time must be positive")
+    n_channels = sum(len(j.channels) for j in joints)
+    values = tokens[i + 6 :]
+    if len(values) != n_frames * n_channels:
+        raise FormatError(
+            f"MOTION: {n_frames} frames of {n_channels} channels need {n_frames * n_channels} values,"
+            f" found {len(values)}"
+        )
+    try:
+        motion = np.array(values, dtype=np.float64).reshape(n_frames, n_channels)
+    except ValueError as exc:
+        raise FormatError("MOTION: a value is not a number") from exc
+
+    R_world_file = _UP_AXES[up]
+    offsets = np.array([j.offset for j in joints]) * metres_per_unit
+    rotations = np.broadcast_to(np.eye(3), (n_frames, len(joints), 3, 3)).copy()
+    root_positions = np.zeros((n_frames, 3))
+    for index, joint in enumerate(joints):
+        columns = {name: joint.first_channel + k for k, name in enumerate(joint.channels)}
+        if all(c in columns for c in _POSITION_CHANNELS):
+            translation = motion[:, [columns[c] for c in _POSITION_CHANNELS]] * metres_per_unit
+            if index == 0:
+                root_positions = translation
+            else:
+                offsets[index] = np.median(translation, axis=0)
+        order = [c for c in joint.channels if c in _ROTATION_CHANNELS]
+        if order:
+            angles = motion[:, [columns[c] for c in order]]
+            sequence = "".join(_ROTATION_CHANNELS[c] for c in order)  # upper case: intrinsic
+            rotations[:, index] = Rotation.from_euler(sequence, angles, degrees=True).as_matrix()
+    if not any(c in _POSITION_CHANNELS for c in joints[0].channels):
+        root_positions = np.broadcast_to(offsets[0], (n_frames, 3)).copy()
+    skeleton = Skeleton(
+        names=tuple(j.name for j in joints),
+        parents=tuple(j.parent for j in joints),
+        offsets=offsets @ R_world_file.T,
+    )
+    return Clip(
+        skeleton=skeleton,
+        times=np.arange(n_frames) * frame_time,
+        root_positions=root_positions @ R_world_file.T,
+        rotations=matrix_to_quat(change_basis(R_world_file, rotations)),
+    )

@@ -1,0 +1,104 @@
+"""Inverse kinematics: the character's configuration from target point positions.
+
+A bounded Levenberg-Marquardt solver over residual blocks with analytic Jacobians. The
+point block here is Stage I's E_IK term; other stages add their own blocks (reprojection,
+smoothness) through the same ``solve_lm``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from .character import Character
+
+FloatArray = NDArray[np.float64]
+ResidualFn = Callable[[FloatArray], tuple[FloatArray, FloatArray]]
+
+
+def solve_lm(
+    q0: FloatArray,
+    residuals: ResidualFn,
+    lower: FloatArray,
+    upper: FloatArray,
+    max_iterations: int = 30,
+    tolerance: float = 1e-7,
+) -> tuple[FloatArray, float]:
+    """Minimise ``|r(q)|^2`` within ``[lower, upper]``; returns ``q`` and the final cost.
+
+    ``residuals(q)`` returns ``r`` (N,) and its Jacobian (N, 43). Bounds are kept by
+    projecting each step (the joint limits are boxes, so projection is exact).
+    """
+    q = np.clip(q0, lower, upper)
+    r, J = residuals(q)
+    cost = float(r @ r)
+    damping = 1e-3
+    for _ in range(max_iterations):
+        JtJ = J.T @ J
+        step = np.linalg.solve(JtJ + damping * (np.diag(np.diag(JtJ)) + 1e-6 * np.eye(q.size)), -(J.T @ r))
+        q_new = np.clip(q + step, lower, upper)
+        r_new, J_new = residuals(q_new)
+        cost_new = float(r_new @ r_new)
+        if cost_new < cost:
+            converged = cost - cost_new < tolerance * max(cost, 1e-12) or np.abs(q_new - q).max() < 1e-9
+            q, r, J, cost = q_new, r_new, J_new, cost_new
+            damping = max(damping / 3.0, 1e-9)
+            if converged:
+                break
+        else:
+            damping *= 4.0
+            if damping > 1e8:
+                break
+    return q, cost
+
+
+class PointTargets:
+    """The residual block ``w_p (x_p(q) - target_p)`` over named character points."""
+
+    def __init__(self, character: Character, names: Sequence[str]) -> None:
+        self.character = character
+        self.names = tuple(names)
+        self._frame_ids = character.point_frame_ids(self.names)
+        self.targets = np.zeros((len(names), 3))
+        self.weights = np.ones(len(names))
+
+    def set(self, targets: FloatArray, weights: FloatArray | None = None) -> None:
+        """Targets (P, 3) world metres and optional weights (P,) for the next solves."""
+        self.targets = np.asarray(targets, dtype=np.float64)
+        self.weights = np.ones(len(self.names)) if weights is None else np.asarray(weights, dtype=np.float64)
+
+    def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
+        model, data = self.character.model, self.character.data
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        positions = np.array([data.oMf[i].translation for i in self._frame_ids])
+        jacobian = np.array([pin.getFrameJacobian(model, data, i, pin.LOCAL_WORLD_ALIGNED)[:3]
+                             for i in self._frame_ids])
+        w = self.weights[:, None]
+        return ((positions - self.targets) * w).ravel(), (jacobian * w[:, :, None]).reshape(-1, model.nv)
+
+
+def initial_root(character: Character, targets: dict[str, FloatArray]) -> FloatArray:
+    """A configuration with the root placed and turned after the pelvis and hip targets."""
+    q = character.neutral_q()
+    left = targets["l_hip"] - targets["r_hip"]
+    q[:3] = targets.get("pelvis", 0.5 * (targets["l_hip"] + targets["r_hip"]))
+    q[3] = np.arctan2(left[1], left[0]) - np.pi / 2  # the body's +y axis points to its left
+    return q
+
+
+def fit_points(
+    character: Character,
+    targets: dict[str, FloatArray],
+    q0: FloatArray | None = None,
+    max_iterations: int = 30,
+) -> FloatArray:
+    """Configuration (43,) whose named points best match ``targets`` (name -> (3,) world)."""
+    block = PointTargets(character, list(targets))
+    block.set(np.array(list(targets.values())))
+    start = initial_root(character, targets) if q0 is None else q0
+    q, _ = solve_lm(start, block, character.q_lower, character.q_upper, max_iterations)
+    return q

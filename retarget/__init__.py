@@ -1,0 +1,1 @@
+"""Retargeting of the physics character's motion onto user rigs."""

@@ -1,0 +1,26 @@
+"""Shared fixtures: the real data beside the repository and a default character."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from physcap.character import Character
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+DATA = SHARED / "data"
+CMU = DATA / "mocap" / "cmu"
+
+
+@pytest.fixture(scope="session")
+def character() -> Character:
+    return Character()
+
+
+@pytest.fixture(scope="session")
+def cmu_walk() -> Path:
+    path = CMU / "02_01.bvh"
+    if not path.exists():
+        pytest.fail(f"real mocap is missing: {path} (the tests need ../shared beside the repo)")
+    return path
