@@ -157,12 +157,15 @@ class Skeleton:
 
     ``parents[j]`` is the index of joint j's parent (-1 for the root; parents precede
     children); ``offsets``: (J, 3) rest translation of each joint in its parent's frame
-    (the root's is its rest position). At rest every local rotation is the identity.
+    (the root's is its rest position); ``rest_rotations``: (J, 4) ``quat_xyzw`` local
+    rotations of the rest (bind) pose, identity unless given (rigs whose joints have their
+    own local axes, such as an A-posed USD or glTF skin, have others).
     """
 
     names: tuple[str, ...]
     parents: tuple[int, ...]
     offsets: FloatArray
+    rest_rotations: FloatArray | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "names", tuple(self.names))
@@ -178,6 +181,9 @@ class Skeleton:
                     " come first and every parent before its children"
                 )
         _freeze(self, "offsets", (len(self.names), 3))
+        if self.rest_rotations is None:
+            object.__setattr__(self, "rest_rotations", np.tile([0.0, 0.0, 0.0, 1.0], (len(self.names), 1)))
+        _freeze(self, "rest_rotations", (len(self.names), 4))
 
     def index(self, name: str) -> int:
         try:
@@ -192,7 +198,7 @@ class Clip:
 
     ``times``: (F,) seconds, increasing; ``root_positions``: (F, 3) world;
     ``rotations``: (F, J, 4) ``quat_xyzw`` of each joint relative to its parent, applied
-    after the joint's rest offset; ``contacts``: optional (F, 4) flags, ``CONTACT_NAMES``.
+    after the joint's rest offset (the whole local rotation, rest rotation included); ``contacts``: optional (F, 4) flags, ``CONTACT_NAMES``.
     """
 
     skeleton: Skeleton

@@ -68,3 +68,18 @@ def test_clip_forward_kinematics_by_hand() -> None:
     np.testing.assert_allclose(positions[1], [1.0, 2.0, 2.5])
     np.testing.assert_allclose(positions[2], [1.0, 2.4, 2.5], atol=1e-12)
     assert clip.fps == 0.0
+
+
+def test_keypoint_sets_name_character_points(character) -> None:
+    from physcap.conventions import MEDIAPIPE_33, PHYSCAP_POINTS, keypoint_set
+
+    assert len(MEDIAPIPE_33.names) == 33 and MEDIAPIPE_33.index("right_foot_index") == 32
+    assert set(MEDIAPIPE_33.points.values()) <= set(character.point_names)
+    assert set(PHYSCAP_POINTS.names) <= set(character.point_names)
+    with pytest.raises(FormatError, match="unknown keypoint set"):
+        keypoint_set("coco")
+
+
+def test_skeleton_rest_rotations_default_to_identity() -> None:
+    skeleton = two_bone_skeleton()
+    np.testing.assert_array_equal(skeleton.rest_rotations, np.tile([0, 0, 0, 1.0], (3, 1)))

@@ -1,0 +1,69 @@
+"""Keypoint sets: names in detector order, and how they relate to the character's points.
+
+Code never indexes keypoints by literal numbers: it looks names up here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .errors import FormatError
+
+
+@dataclass(frozen=True, slots=True)
+class KeypointSet:
+    """A detector's joint set: ``names`` in output order; ``points`` maps a keypoint name to
+    the character point it observes (keypoints with no character counterpart are absent)."""
+
+    name: str
+    names: tuple[str, ...]
+    points: dict[str, str]
+
+    def index(self, keypoint: str) -> int:
+        try:
+            return self.names.index(keypoint)
+        except ValueError:
+            raise FormatError(f"keypoint set {self.name!r} has no keypoint {keypoint!r}") from None
+
+
+_SIDES = (("left", "l"), ("right", "r"))
+
+# MediaPipe BlazePose GHUM 3D landmark order (33 landmarks).
+MEDIAPIPE_33 = KeypointSet(
+    name="mediapipe33",
+    names=(
+        "nose", "left_eye_inner", "left_eye", "left_eye_outer", "right_eye_inner", "right_eye",
+        "right_eye_outer", "left_ear", "right_ear", "mouth_left", "mouth_right",
+        "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
+        "left_pinky", "right_pinky", "left_index", "right_index", "left_thumb", "right_thumb",
+        "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
+        "left_heel", "right_heel", "left_foot_index", "right_foot_index",
+    ),
+    points={
+        f"{long}_{joint}": f"{short}_{point}"
+        for long, short in _SIDES
+        for joint, point in (
+            ("shoulder", "shoulder"), ("elbow", "elbow"), ("wrist", "wrist"), ("index", "hand_tip"),
+            ("hip", "hip"), ("knee", "knee"), ("ankle", "ankle"), ("heel", "heel"),
+            ("foot_index", "toe_tip"),
+        )
+    },
+)
+
+# The generic named set: the character's own point names, for keypoints from any detector.
+_PHYSCAP_NAMES = (
+    "pelvis", "lumbar", "thoracic", "neck", "head_top",
+    *(f"{s}_{p}" for s in "lr" for p in ("clavicle", "shoulder", "elbow", "wrist", "hand_tip")),
+    *(f"{s}_{p}" for s in "lr" for p in ("hip", "knee", "ankle", "heel", "toe", "toe_tip")),
+)
+PHYSCAP_POINTS = KeypointSet(name="physcap", names=_PHYSCAP_NAMES, points={n: n for n in _PHYSCAP_NAMES})
+
+SETS: dict[str, KeypointSet] = {s.name: s for s in (MEDIAPIPE_33, PHYSCAP_POINTS)}
+
+
+def keypoint_set(name: str) -> KeypointSet:
+    """The keypoint set registered under ``name``."""
+    try:
+        return SETS[name]
+    except KeyError:
+        raise FormatError(f"unknown keypoint set {name!r}; known: {', '.join(sorted(SETS))}") from None
