@@ -1,0 +1,90 @@
+"""Per-stage latency statistics and a bounded background producer for the pipeline."""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from typing import Generic, TypeVar
+
+import numpy as np
+
+T = TypeVar("T")
+U = TypeVar("U")
+
+
+@dataclass
+class StageStats:
+    """Wall-clock durations of one stage, seconds, one sample per call."""
+
+    name: str
+    samples: list[float] = field(default_factory=list)
+
+    def add(self, seconds: float) -> None:
+        self.samples.append(seconds)
+
+    def summary(self) -> dict[str, float]:
+        """Median and 95th percentile in milliseconds, and the call count."""
+        if not self.samples:
+            return {"median_ms": 0.0, "p95_ms": 0.0, "count": 0}
+        ms = np.asarray(self.samples) * 1e3
+        return {"median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)), "count": len(ms)}
+
+
+class Timed(Generic[T, U]):
+    """Wraps a stage's ``process`` so every call is timed into ``stats``."""
+
+    def __init__(self, name: str, process: Callable[[T], U]) -> None:
+        self.stats = StageStats(name)
+        self._process = process
+
+    def __call__(self, packet: T) -> U:
+        start = time.perf_counter()
+        result = self._process(packet)
+        self.stats.add(time.perf_counter() - start)
+        return result
+
+
+_DONE = object()
+
+
+def produce_in_background(items: Iterable[T], work: Callable[[T], U], maxsize: int = 4) -> Iterator[tuple[T, U]]:
+    """Yield ``(item, work(item))`` while a thread computes ahead, at most ``maxsize`` ahead.
+
+    On two cores this overlaps the CNN (which releases the GIL inside its runtime) with the
+    fit and the physics of earlier frames. An exception in the thread is raised here, and
+    closing the iterator early stops the thread.
+    """
+    results: queue.Queue[object] = queue.Queue(maxsize=maxsize)
+    stop = threading.Event()
+
+    def run() -> None:
+        try:
+            for item in items:
+                if stop.is_set():
+                    return
+                results.put((item, work(item)))
+        except BaseException as exc:  # handed to the consumer, which re-raises it
+            results.put(exc)
+        finally:
+            results.put(_DONE)
+
+    thread = threading.Thread(target=run, name="physcap-producer", daemon=True)
+    thread.start()
+    try:
+        while True:
+            entry = results.get()
+            if entry is _DONE:
+                return
+            if isinstance(entry, BaseException):
+                raise entry
+            yield entry  # type: ignore[misc]
+    finally:
+        stop.set()
+        while thread.is_alive():
+            try:
+                results.get_nowait()
+            except queue.Empty:
+                thread.join(timeout=0.01)
