@@ -345,6 +345,15 @@ class Character:
         qs = np.atleast_2d(np.asarray(qs, dtype=np.float64))
         return Clip(self.skeleton, times, qs[:, :3], matrix_to_quat(self.local_rotations(qs)), contacts)
 
+    @cached_property
+    def bones(self) -> tuple[tuple[str, str], ...]:
+        """Pairs of point names joined by a bone, for drawing: parent joint to child joint,
+        and each link's joint to its end sites and contact centres."""
+        point_of = {link.name: link.point for link in self.links}
+        pairs = [(point_of[link.parent], link.point) for link in self.links if link.parent is not None]
+        pairs += [(link.point, extra) for link in self.links for extra, offset in link.points.items() if any(offset)]
+        return tuple(pairs)
+
     def proxies(self) -> dict[str, trimesh.Trimesh]:
         """Collision-proxy meshes keyed by link name, each in its link's frame."""
         return {link.name: link.proxy.mesh() for link in self.links}
