@@ -1,1 +1,127 @@
-"""Animation file formats: one module per format, each an encode/decode pair of plain data."""
+"""Animation file formats: one module per format, each an encode/decode pair of plain data.
+
+``EXPORTERS`` maps a file extension to its encoder, ``encode(clip, **options)``, which returns
+the file's contents: ``str`` or ``bytes``, or for a format written as several files (``.gltf``
+and its ``.bin``) a dict from file suffix to contents, the requested suffix first.
+``READERS`` maps an extension to ``read(path, **options) -> Clip``. ``save`` and ``load`` pick
+both by the path's extension. Formats that store a name (USD's root prim, the FBX take, the
+glTF animation and its buffer file) are given the file's stem as ``name``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from physcap.errors import ConfigError, FormatError
+from physcap.files import write_atomic_group
+from physcap.records import Clip
+
+from . import bvh, gltf, json_
+
+Encoded = str | bytes | dict[str, bytes]
+Encoder = Callable[..., Encoded]
+Reader = Callable[..., Clip]
+
+
+class Deferred:
+    """A format function whose module, and the library behind it, is imported on first use;
+    where that library is missing, using it raises an ImportError that names the package."""
+
+    def __init__(self, module: str, function: str, package: str) -> None:
+        self.module, self.function, self.package = module, function, package
+
+    def target(self) -> Callable[..., object]:
+        try:
+            module = importlib.import_module(f"{__name__}.{self.module}")
+        except ImportError as exc:
+            raise ImportError(
+                f"{self.module} files need the {self.package} package (pip install {self.package}): {exc}"
+            ) from exc
+        return getattr(module, self.function)
+
+    @property
+    def __signature__(self) -> inspect.Signature:
+        return inspect.signature(self.target())
+
+    def __call__(self, *args: object, **kwargs: object) -> object:
+        return self.target()(*args, **kwargs)
+
+
+EXPORTERS: dict[str, Encoder] = {
+    "bvh": bvh.dumps,
+    "json": json_.dumps,
+    "gltf": gltf.dumps_gltf,
+    "glb": gltf.dumps_glb,
+    "usda": Deferred("usd", "dumps_usda", "usd-core"),
+    "usdc": Deferred("usd", "dumps_usdc", "usd-core"),
+}
+READERS: dict[str, Reader] = {
+    "bvh": bvh.read,
+    "json": json_.read,
+    "gltf": gltf.read,
+    "glb": gltf.read,
+    "usda": Deferred("usd", "read", "usd-core"),
+    "usdc": Deferred("usd", "read", "usd-core"),
+}
+
+
+def _lookup(table: dict[str, Callable[..., object]], path: Path) -> Callable[..., object]:
+    extension = path.suffix[1:].lower()
+    if extension not in table:
+        raise FormatError(f"{path}: unknown file extension {path.suffix!r}; known: {', '.join(sorted(table))}")
+    return table[extension]
+
+
+def _bind(function: Callable[..., object], path: Path, first: object, options: dict[str, object]) -> None:
+    """Check ``options`` against the format's keyword arguments before any work is done."""
+    try:
+        inspect.signature(function).bind(first, **options)
+    except TypeError as exc:
+        raise ConfigError(f"{path.suffix} options {sorted(options)}: {exc}") from None
+
+
+def _require_finite(clip: Clip) -> None:
+    """Records check this on construction; a clip changed since (or built around it) is caught here."""
+    arrays = {"times": clip.times, "root_positions": clip.root_positions, "rotations": clip.rotations,
+              "offsets": clip.skeleton.offsets, "rest_rotations": clip.skeleton.rest_rotations}
+    for name, values in arrays.items():
+        if not np.all(np.isfinite(values)):
+            raise FormatError(f"clip {name} contain NaN or infinity: nothing was written")
+
+
+def save(clip: Clip, path: Path | str, **options: object) -> list[Path]:
+    """Write ``clip`` in the format of ``path``'s extension; returns the files written.
+
+    The whole file is encoded before anything is written, then written to temporary files that
+    are renamed into place, so a failure leaves no partial or mismatched file behind.
+    """
+    path = Path(path)
+    encode = _lookup(EXPORTERS, path)
+    if "name" in inspect.signature(encode).parameters:
+        options.setdefault("name", path.stem)
+    _bind(encode, path, clip, options)
+    _require_finite(clip)
+    data = encode(clip, **options)
+    if isinstance(data, dict):
+        first, *sidecars = data
+        files = {path: data[first], **{path.with_name(path.stem + suffix): data[suffix] for suffix in sidecars}}
+    else:
+        files = {path: data.encode() if isinstance(data, str) else data}
+    try:
+        write_atomic_group(files)
+    except OSError as exc:
+        raise ConfigError(f"cannot write {path}: {exc.strerror or exc}") from exc
+    return list(files)
+
+
+def load(path: Path | str, **options: object) -> Clip:
+    """Read a clip from ``path`` in the format of its extension."""
+    path = Path(path)
+    read = _lookup(READERS, path)
+    _bind(read, path, path, options)
+    return read(path, **options)

@@ -1,5 +1,12 @@
 """BVH (Biovision hierarchy) motion files.
 
+On writing, the clip is turned into the file's up axis and units (Y up and centimetres by
+default); each joint gets three rotation channels in ``rotation_order`` (intrinsic Euler
+angles, degrees) and the root three position channels first. A leaf joint named
+``<parent>_end`` becomes an End Site. The root's OFFSET is written as zero, because readers
+disagree on whether it adds to the root's position channels (those hold the root position).
+BVH has one frame interval: the clip's median one is written as ``Frame Time``.
+
 On reading, the file's up axis is turned into our Z-up world and its units into metres
 (``metres_per_unit``: 0.01 for centimetres, 0.056444 for CMU's ASF units). End sites
 become joints named ``<parent>_end`` with identity rotations. Translation channels on
@@ -10,18 +17,23 @@ animates rotations and the root position only.
 from __future__ import annotations
 
 import re
+import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from physcap.errors import FormatError
-from physcap.geometry import R_ZUP_YUP, change_basis, matrix_to_quat
+from physcap.errors import ConfigError, FormatError
+from physcap.geometry import change_basis, matrix_to_quat
 from physcap.records import Clip, Skeleton
+
+from .axes import R_WORLD_FILE, check_units, frame_rate, to_file
 
 _ROTATION_CHANNELS = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
 _POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
-_UP_AXES = {"y": R_ZUP_YUP, "z": np.eye(3)}
+_AXIS_CHANNELS = {"X": "Xrotation", "Y": "Yrotation", "Z": "Zrotation"}
 
 
 @dataclass
@@ -98,8 +110,8 @@ def _parse_hierarchy(tokens: list[str], lines: list[int]) -> tuple[list[_Joint],
 
 def loads(text: str, *, metres_per_unit: float = 0.01, up: str = "y") -> Clip:
     """Parse BVH text into a Clip in the Z-up, metre world frame."""
-    if up not in _UP_AXES:
-        raise FormatError(f"up axis must be one of {sorted(_UP_AXES)}, got {up!r}")
+    if up not in R_WORLD_FILE:
+        raise FormatError(f"up axis must be one of {sorted(R_WORLD_FILE)}, got {up!r}")
     tokens: list[str] = []
     lines: list[int] = []
     for number, line in enumerate(text.splitlines(), start=1):
@@ -130,7 +142,7 @@ def loads(text: str, *, metres_per_unit: float = 0.01, up: str = "y") -> Clip:
     except ValueError as exc:
         raise FormatError("MOTION: a value is not a number") from exc
 
-    R_world_file = _UP_AXES[up]
+    R_world_file = R_WORLD_FILE[up]
     offsets = np.array([j.offset for j in joints]) * metres_per_unit
     rotations = np.broadcast_to(np.eye(3), (n_frames, len(joints), 3, 3)).copy()
     root_positions = np.zeros((n_frames, 3))
@@ -160,3 +172,91 @@ def loads(text: str, *, metres_per_unit: float = 0.01, up: str = "y") -> Clip:
         root_positions=root_positions @ R_world_file.T,
         rotations=matrix_to_quat(change_basis(R_world_file, rotations)),
     )
+
+
+def read(path: Path, *, metres_per_unit: float = 0.01, up: str = "y") -> Clip:
+    """Read a BVH file (options as ``loads``)."""
+    try:
+        text = Path(path).read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise FormatError(f"cannot read {path}: {exc}") from exc
+    try:
+        return loads(text, metres_per_unit=metres_per_unit, up=up)
+    except FormatError as exc:
+        raise FormatError(f"{path}: {exc}") from exc
+
+
+def _orders(skeleton: Skeleton, rotation_order: str | Mapping[str, str]) -> list[str]:
+    """Each joint's rotation order, checked: one order for all, or one per joint name."""
+    per_joint = {} if isinstance(rotation_order, str) else dict(rotation_order)
+    default = rotation_order if isinstance(rotation_order, str) else "ZXY"
+    unknown = sorted(set(per_joint) - set(skeleton.names))
+    if unknown:
+        raise ConfigError(f"rotation orders for joints the skeleton lacks: {', '.join(unknown)}")
+    orders = [per_joint.get(name, default).upper() for name in skeleton.names]
+    for name, order in zip(skeleton.names, orders):
+        if sorted(order) != ["X", "Y", "Z"]:
+            raise ConfigError(f"joint {name!r}: rotation order must be a permutation of XYZ, got {order!r}")
+    return orders
+
+
+def dumps(
+    clip: Clip, *, metres_per_unit: float = 0.01, up: str = "y",
+    rotation_order: str | Mapping[str, str] = "ZXY",
+) -> str:
+    """The clip as BVH text; ``rotation_order``: e.g. "ZXY", or a dict of joint name -> order."""
+    check_units(up, metres_per_unit)
+    skeleton = clip.skeleton
+    for name in skeleton.names:
+        if not name or any(c.isspace() for c in name) or name in ("{", "}"):
+            raise FormatError(f"joint name {name!r} cannot be written to BVH (empty, a brace or has spaces)")
+    orders = _orders(skeleton, rotation_order)
+    file_clip = to_file(clip, up, metres_per_unit)
+    children: list[list[int]] = [[] for _ in skeleton.names]
+    for j, parent in enumerate(skeleton.parents[1:], start=1):
+        children[parent].append(j)
+    end_site = [
+        parent >= 0 and not children[j] and name == f"{skeleton.names[parent]}_end"
+        for j, (name, parent) in enumerate(zip(skeleton.names, skeleton.parents))
+    ]
+
+    lines = ["HIERARCHY"]
+    channel_joints: list[int] = []  # joints with channels, in file order
+
+    def write(j: int, depth: int) -> None:
+        pad = "  " * depth
+        offset = np.zeros(3) if j == 0 else file_clip.skeleton.offsets[j]
+        if end_site[j]:
+            lines.extend([f"{pad}End Site", f"{pad}{{", f"{pad}  OFFSET {_numbers(offset)}", f"{pad}}}"])
+            return
+        channels = [_AXIS_CHANNELS[axis] for axis in orders[j]]
+        if j == 0:
+            channels = list(_POSITION_CHANNELS) + channels
+        lines.extend([
+            f"{pad}{'ROOT' if j == 0 else 'JOINT'} {skeleton.names[j]}", f"{pad}{{",
+            f"{pad}  OFFSET {_numbers(offset)}", f"{pad}  CHANNELS {len(channels)} {' '.join(channels)}",
+        ])
+        channel_joints.append(j)
+        for child in children[j]:
+            write(child, depth + 1)
+        lines.append(f"{pad}}}")
+
+    write(0, 0)
+    angles = np.zeros((clip.n_frames, len(skeleton.names), 3))
+    for order in set(orders):
+        joints = [j for j in channel_joints if orders[j] == order]
+        quats = file_clip.rotations[:, joints].reshape(-1, 4)
+        with warnings.catch_warnings():
+            # At gimbal lock scipy sets the third angle to zero; the angles still give the rotation.
+            warnings.filterwarnings("ignore", "Gimbal lock detected", UserWarning)
+            euler = Rotation.from_quat(quats).as_euler(order, degrees=True)
+        angles[:, joints] = euler.reshape(clip.n_frames, len(joints), 3)
+    motion = np.concatenate([file_clip.root_positions, angles[:, channel_joints].reshape(clip.n_frames, -1)], axis=1)
+    lines += ["MOTION", f"Frames: {clip.n_frames}", f"Frame Time: {1.0 / frame_rate(clip):.9g}"]
+    # One format call over every value: no Python-level loop over frames.
+    row = " ".join(["%.6f"] * motion.shape[1]) + "\n"
+    return "\n".join(lines) + "\n" + (row * clip.n_frames) % tuple(motion.ravel().tolist())
+
+
+def _numbers(values: np.ndarray) -> str:
+    return " ".join(f"{v:.6f}" for v in values)

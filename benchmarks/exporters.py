@@ -1,0 +1,62 @@
+"""Encoding speed of every exporter: 10 000 frames of the character's skeleton per file.
+
+Run: ``PYTHONPATH=. python benchmarks/exporters.py [--frames N] [--repeats R]``. Prints, per
+format, the median seconds of ``EXPORTERS[ext](clip)`` (encoding only; ``save`` adds one file
+write) and its ratio to the 2 s budget.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+# Run as a script, this file's folder heads sys.path, and this file's name would hide the package.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import numpy as np  # noqa: E402
+
+from exporters import EXPORTERS  # noqa: E402
+from physcap.character import Character  # noqa: E402
+
+BUDGET_S = 2.0
+
+
+def motion(character: Character, n_frames: int, fps: float = 30.0) -> tuple[np.ndarray, np.ndarray]:
+    """A seeded walk-like sweep through every joint's range: times (F,) and configurations (F, 43)."""
+    rng = np.random.default_rng(7)
+    t = np.arange(n_frames) / fps
+    phase = rng.uniform(0.0, 2.0 * np.pi, 37)
+    mid = 0.5 * (character.q_lower[6:] + character.q_upper[6:])
+    half = 0.4 * (character.q_upper[6:] - character.q_lower[6:])
+    qs = np.tile(character.neutral_q(), (n_frames, 1))
+    qs[:, 0] = 1.2 * t  # walking forward
+    qs[:, 3] = 0.3 * np.sin(0.2 * t)  # slowly turning
+    qs[:, 6:] = mid + half * np.sin(2.0 * np.pi * 0.8 * t[:, None] + phase)
+    return t, qs
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=10_000)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    character = Character()
+    clip = character.clip(*motion(character, args.frames))
+    print(f"{args.frames} frames, {len(clip.skeleton.names)} joints, median of {args.repeats} runs")
+    print(f"{'format':<8}{'median s':>10}{'/ 2 s budget':>14}{'size MB':>10}")
+    for extension, encode in EXPORTERS.items():
+        seconds = []
+        for _ in range(args.repeats):
+            start = time.perf_counter()
+            data = encode(clip)
+            seconds.append(time.perf_counter() - start)
+        parts = data.values() if isinstance(data, dict) else [data]
+        size = sum(len(p) for p in parts) / 1e6
+        median = float(np.median(seconds))
+        print(f"{extension:<8}{median:>10.3f}{median / BUDGET_S:>14.2f}{size:>10.1f}")
+
+
+if __name__ == "__main__":
+    main()

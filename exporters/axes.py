@@ -1,0 +1,90 @@
+"""What the formats share: a file's up axis and length unit, and rest-pose matrices.
+
+A file's frame is the world frame rotated by ``R_file_world`` and scaled by
+``1 / metres_per_unit``. Changing the basis of every joint frame in the same way (the rest
+offsets and root positions rotate and scale, each local rotation ``R`` becomes
+``R_file_world R R_file_world^T``) keeps the hierarchy intact, so joint world positions in the
+file are exactly the world positions rotated and scaled.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from physcap.errors import ConfigError
+from physcap.geometry import R_ZUP_YUP, quat_to_matrix
+from physcap.records import Clip, Skeleton
+
+FloatArray = NDArray[np.float64]
+
+# R_world_file for each supported up axis of a right-handed file.
+R_WORLD_FILE: dict[str, FloatArray] = {"y": R_ZUP_YUP, "z": np.eye(3)}
+
+
+FALLBACK_FPS = 30.0  # frame rate written for a one-frame clip, which has none of its own
+
+
+def frame_rate(clip: Clip) -> float:
+    """The clip's frame rate, or ``FALLBACK_FPS`` for a single frame."""
+    return clip.fps if clip.n_frames > 1 else FALLBACK_FPS
+
+
+def check_units(up: str, metres_per_unit: float) -> FloatArray:
+    """``R_world_file`` for ``up``, after checking both options."""
+    if up not in R_WORLD_FILE:
+        raise ConfigError(f"up axis must be one of {sorted(R_WORLD_FILE)}, got {up!r}")
+    if not (isinstance(metres_per_unit, int | float) and math.isfinite(metres_per_unit) and metres_per_unit > 0):
+        raise ConfigError(f"metres_per_unit must be a positive number, got {metres_per_unit!r}")
+    return R_WORLD_FILE[up]
+
+
+def rotate_quats(R: FloatArray, quat_xyzw: FloatArray) -> FloatArray:
+    """Quaternions of ``R Q R^T`` for rotations ``Q`` (..., 4): the axis turns, the angle stays."""
+    out = np.array(quat_xyzw, dtype=np.float64)
+    out[..., :3] = out[..., :3] @ R.T
+    return out
+
+
+def reframe(clip: Clip, R_new_old: FloatArray, scale: float) -> Clip:
+    """The same motion with every length rotated by ``R_new_old`` and multiplied by ``scale``."""
+    skeleton = clip.skeleton
+    return Clip(
+        skeleton=Skeleton(
+            names=skeleton.names,
+            parents=skeleton.parents,
+            offsets=scale * skeleton.offsets @ R_new_old.T,
+            rest_rotations=rotate_quats(R_new_old, skeleton.rest_rotations),
+        ),
+        times=clip.times,
+        root_positions=scale * clip.root_positions @ R_new_old.T,
+        rotations=rotate_quats(R_new_old, clip.rotations),
+        contacts=clip.contacts,
+    )
+
+
+def to_file(clip: Clip, up: str, metres_per_unit: float) -> Clip:
+    """``clip`` in a file's axes (``up``: "y" or "z") and units."""
+    R_world_file = check_units(up, metres_per_unit)
+    return reframe(clip, R_world_file.T, 1.0 / metres_per_unit)
+
+
+def from_file(clip: Clip, up: str, metres_per_unit: float) -> Clip:
+    """A clip read in a file's axes and units, in the Z-up metre world frame."""
+    R_world_file = check_units(up, metres_per_unit)
+    return reframe(clip, R_world_file, metres_per_unit)
+
+
+def rest_matrices(skeleton: Skeleton) -> tuple[FloatArray, FloatArray]:
+    """Local (J, 4, 4) and world (J, 4, 4) rest transforms ``T_parent_joint``, ``T_world_joint``."""
+    n = len(skeleton.names)
+    local = np.tile(np.eye(4), (n, 1, 1))
+    local[:, :3, :3] = quat_to_matrix(skeleton.rest_rotations)
+    local[:, :3, 3] = skeleton.offsets
+    world = local.copy()
+    for j, parent in enumerate(skeleton.parents):
+        if parent >= 0:
+            world[j] = world[parent] @ local[j]
+    return local, world

@@ -1,0 +1,245 @@
+"""USD skeletal animation (UsdSkel), as ``.usda`` text or ``.usdc`` crate files.
+
+Layout written under the default prim ``/<name>`` (a SkelRoot):
+
+- ``Skeleton``: ``joints`` as paths (``pelvis/abdomen/thorax``), ``jointNames`` (the clip's
+  own names, which may hold characters a path cannot), ``restTransforms`` (joint-local:
+  rest offset and rest rotation) and ``bindTransforms`` (the same rest pose in skeleton space);
+- ``Animation`` (SkelAnimation, the skeleton's ``skel:animationSource``): per time code the
+  local ``translations`` and ``rotations`` of every joint; ``scales`` are constant ones;
+- optionally ``Body/<joint>``: proxy meshes, each bound rigidly to its joint, so a viewer shows
+  a body (``Character.proxies()``).
+
+Time codes are seconds times the clip's frame rate (``timeCodesPerSecond``); ``upAxis`` and
+``metersPerUnit`` say how the file's axes and units relate to our Z-up metre world.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from numpy.typing import NDArray
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
+
+from physcap.errors import FormatError
+from physcap.geometry import matrix_to_quat
+from physcap.records import Clip, Skeleton
+
+from .axes import R_WORLD_FILE, frame_rate, from_file, rest_matrices, to_file
+
+FloatArray = NDArray[np.float64]
+
+_UP_TOKENS = {"y": UsdGeom.Tokens.y, "z": UsdGeom.Tokens.z}
+_SCALE_TOLERANCE = 1e-4
+
+
+def _joint_paths(skeleton: Skeleton) -> list[str]:
+    """Joint paths from valid, sibling-unique identifiers made of the joint names."""
+    paths: list[str] = []
+    for name, parent in zip(skeleton.names, skeleton.parents):
+        prefix = "" if parent < 0 else paths[parent] + "/"
+        base = Tf.MakeValidIdentifier(name)
+        path, n = prefix + base, 1
+        while path in paths:
+            path, n = f"{prefix}{base}_{n}", n + 1
+        paths.append(path)
+    return paths
+
+
+def _usd_matrices(T: FloatArray) -> Vt.Matrix4dArray:
+    """Column-vector transforms (..., 4, 4) as USD's row-vector matrices."""
+    return Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(np.swapaxes(T, -1, -2)))
+
+
+def _time_codes(clip: Clip) -> tuple[float, FloatArray]:
+    """Time codes per second and each frame's time code (whole numbers where they nearly are)."""
+    fps = frame_rate(clip)
+    codes = clip.times * fps
+    rounded = np.round(codes)
+    return fps, np.where(np.abs(codes - rounded) < 1e-6, rounded, codes)
+
+
+def _build_stage(
+    stage: Usd.Stage, clip: Clip, up: str, metres_per_unit: float,
+    proxies: Mapping[str, trimesh.Trimesh] | None, name: str,
+) -> None:
+    """Author the skeleton, its animation and optional proxy meshes on an empty stage."""
+    file_clip = to_file(clip, up, metres_per_unit)
+    skeleton = file_clip.skeleton
+    fps, codes = _time_codes(clip)
+    UsdGeom.SetStageUpAxis(stage, _UP_TOKENS[up])
+    UsdGeom.SetStageMetersPerUnit(stage, metres_per_unit)
+    stage.SetTimeCodesPerSecond(fps)
+    stage.SetFramesPerSecond(fps)
+    stage.SetStartTimeCode(float(codes[0]))
+    stage.SetEndTimeCode(float(codes[-1]))
+
+    root = UsdSkel.Root.Define(stage, Sdf.Path("/" + Tf.MakeValidIdentifier(name)))
+    stage.SetDefaultPrim(root.GetPrim())
+    skel = UsdSkel.Skeleton.Define(stage, root.GetPath().AppendChild("Skeleton"))
+    joints = Vt.TokenArray(_joint_paths(skeleton))
+    local_rest, world_rest = rest_matrices(skeleton)
+    skel.CreateJointsAttr(joints)
+    skel.CreateJointNamesAttr(Vt.TokenArray(list(skeleton.names)))
+    skel.CreateRestTransformsAttr(_usd_matrices(local_rest))
+    skel.CreateBindTransformsAttr(_usd_matrices(world_rest))
+
+    anim = UsdSkel.Animation.Define(stage, root.GetPath().AppendChild("Animation"))
+    anim.CreateJointsAttr(joints)
+    anim.CreateScalesAttr(Vt.Vec3hArray.FromNumpy(np.ones((len(joints), 3), dtype=np.float16)))
+    UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+    translations = np.broadcast_to(skeleton.offsets, (clip.n_frames, len(joints), 3)).astype(np.float32)
+    translations[:, 0] = file_clip.root_positions
+    rotations = np.ascontiguousarray(file_clip.rotations, dtype=np.float32)  # GfQuatf is xyzw in memory
+    translations_attr = anim.CreateTranslationsAttr().GetPath()
+    rotations_attr = anim.CreateRotationsAttr().GetPath()
+    layer = stage.GetRootLayer()
+    # USD takes time samples one at a time; a change block keeps each one cheap.
+    with Sdf.ChangeBlock():
+        for code, translation, rotation in zip(codes.tolist(), translations, rotations):
+            layer.SetTimeSample(translations_attr, code, Vt.Vec3fArray.FromNumpy(translation))
+            layer.SetTimeSample(rotations_attr, code, Vt.QuatfArray.FromNumpy(rotation))
+
+    if proxies:
+        R_file_world = R_WORLD_FILE[up].T
+        _add_proxies(stage, root, skel, clip.skeleton.names, world_rest, proxies,
+                     R_file_world / metres_per_unit)
+
+
+def _add_proxies(
+    stage: Usd.Stage, root: UsdSkel.Root, skel: UsdSkel.Skeleton, names: tuple[str, ...],
+    world_rest: FloatArray, proxies: Mapping[str, trimesh.Trimesh], file_from_world: FloatArray,
+) -> None:
+    """One mesh per joint, its points in the bind pose, skinned wholly to that joint."""
+    unknown = sorted(set(proxies) - set(names))
+    if unknown:
+        raise FormatError(f"proxy meshes for joints the skeleton lacks: {', '.join(unknown)}")
+    body = UsdGeom.Scope.Define(stage, root.GetPath().AppendChild("Body"))
+    for joint_name, mesh in proxies.items():
+        j = names.index(joint_name)
+        # Link-frame vertices in the file's axes and units, then placed by the joint's bind pose.
+        local = np.asarray(mesh.vertices, dtype=np.float64) @ file_from_world.T
+        points = (local @ world_rest[j, :3, :3].T + world_rest[j, :3, 3]).astype(np.float32)
+        faces = np.asarray(mesh.faces, dtype=np.int32)
+        usd_mesh = UsdGeom.Mesh.Define(stage, body.GetPath().AppendChild(Tf.MakeValidIdentifier(joint_name)))
+        usd_mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
+        usd_mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, dtype=np.int32)))
+        usd_mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.ravel()))
+        usd_mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        usd_mesh.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(np.stack([points.min(axis=0), points.max(axis=0)])))
+        binding = UsdSkel.BindingAPI.Apply(usd_mesh.GetPrim())
+        binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+        binding.CreateJointIndicesPrimvar(constant=True, elementSize=1).Set(Vt.IntArray([j]))
+        binding.CreateJointWeightsPrimvar(constant=True, elementSize=1).Set(Vt.FloatArray([1.0]))
+
+
+def dumps_usda(
+    clip: Clip, *, up: str = "y", metres_per_unit: float = 1.0,
+    proxies: Mapping[str, trimesh.Trimesh] | None = None, name: str = "animation",
+) -> str:
+    """The clip as ``.usda`` text; ``proxies``: meshes in link frames keyed by joint name."""
+    stage = Usd.Stage.CreateInMemory()
+    _build_stage(stage, clip, up, metres_per_unit, proxies, name)
+    return stage.GetRootLayer().ExportToString()
+
+
+def dumps_usdc(
+    clip: Clip, *, up: str = "y", metres_per_unit: float = 1.0,
+    proxies: Mapping[str, trimesh.Trimesh] | None = None, name: str = "animation",
+) -> bytes:
+    """The clip as a ``.usdc`` crate file's bytes (options as ``dumps_usda``)."""
+    stage = Usd.Stage.CreateInMemory()
+    _build_stage(stage, clip, up, metres_per_unit, proxies, name)
+    # The crate writer only writes files: export to a private temporary folder, read it back.
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "clip.usdc"
+        if not stage.GetRootLayer().Export(str(path)):
+            raise FormatError("USD could not write the .usdc crate")
+        return path.read_bytes()
+
+
+def _decompose(T: FloatArray, what: str) -> tuple[FloatArray, FloatArray]:
+    """Translations (..., 3) and quat_xyzw rotations (..., 4) of rigid transforms (..., 4, 4)."""
+    R = T[..., :3, :3]
+    scales = np.linalg.norm(R, axis=-2)
+    if np.any(np.abs(scales - 1.0) > _SCALE_TOLERANCE):
+        raise FormatError(f"{what}: scaled joints are not supported (a Clip animates rotations only)")
+    return T[..., :3, 3].copy(), matrix_to_quat(R)
+
+
+def _as_columns(matrices: object) -> FloatArray:
+    """USD row-vector matrices as column-vector transforms (N, 4, 4)."""
+    return np.swapaxes(np.array(matrices, dtype=np.float64).reshape(-1, 4, 4), -1, -2)
+
+
+def read_stage(stage: Usd.Stage, skeleton_path: str | None = None) -> Clip:
+    """The animated skeleton of a stage (the first Skeleton prim unless a path is given)."""
+    if skeleton_path is not None:
+        skel = UsdSkel.Skeleton.Get(stage, Sdf.Path(skeleton_path))
+        if not skel:
+            raise FormatError(f"no Skeleton prim at {skeleton_path}")
+    else:
+        found = [p for p in stage.Traverse() if p.IsA(UsdSkel.Skeleton)]
+        if not found:
+            raise FormatError("the stage has no Skeleton prim")
+        skel = UsdSkel.Skeleton(found[0])
+    query = UsdSkel.Cache().GetSkelQuery(skel)
+    if not query:
+        raise FormatError(f"{skel.GetPath()}: not a valid skeleton")
+    joints = [str(j) for j in query.GetJointOrder()]
+    parents = [int(p) for p in query.GetTopology().GetParentIndices()]
+    names = list(skel.GetJointNamesAttr().Get() or [])
+    if len(names) != len(joints):
+        names = [Sdf.Path(j).name for j in joints]
+    if parents.count(-1) != 1:
+        raise FormatError(f"{skel.GetPath()}: expected one root joint, found {parents.count(-1)}")
+
+    rest = query.ComputeJointLocalTransforms(Usd.TimeCode.Default(), atRest=True)
+    offsets, rest_rotations = _decompose(_as_columns(rest), f"{skel.GetPath()} rest pose")
+    anim_query = query.GetAnimQuery()
+    codes = sorted(anim_query.GetJointTransformTimeSamples()) if anim_query else []
+    if not codes:
+        codes = [stage.GetStartTimeCode() if stage.HasAuthoredTimeCodeRange() else 0.0]
+    local = np.stack([_as_columns(query.ComputeJointLocalTransforms(Usd.TimeCode(c))) for c in codes])
+    # The skeleton prim's own placement moves the whole hierarchy: fold it into the root.
+    T_world_skel = _as_columns(UsdGeom.XformCache().GetLocalToWorldTransform(skel.GetPrim()))[0]
+    local[:, 0] = T_world_skel @ local[:, 0]
+    translations, rotations = _decompose(local, f"{skel.GetPath()} animation")
+    offsets[1:] = np.median(translations[:, 1:], axis=0)
+    fps = stage.GetTimeCodesPerSecond()
+    file_clip = Clip(
+        skeleton=Skeleton(tuple(names), tuple(parents), offsets, rest_rotations),
+        times=np.array(codes) / fps,
+        root_positions=translations[:, 0],
+        rotations=rotations,
+    )
+    up = UsdGeom.GetStageUpAxis(stage).lower()
+    return from_file(file_clip, up, UsdGeom.GetStageMetersPerUnit(stage))
+
+
+def read(path: Path, *, skeleton_path: str | None = None) -> Clip:
+    """Read a skeletal animation from a USD file (any format USD opens)."""
+    try:
+        stage = Usd.Stage.Open(str(path))
+    except Tf.ErrorException as exc:
+        raise FormatError(f"{path}: USD cannot open it: {exc}") from exc
+    try:
+        return read_stage(stage, skeleton_path)
+    except FormatError as exc:
+        raise FormatError(f"{path}: {exc}") from exc
+
+
+def loads(text: str, *, skeleton_path: str | None = None) -> Clip:
+    """Read a skeletal animation from ``.usda`` text."""
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    try:
+        ok = layer.ImportFromString(text)
+    except Tf.ErrorException as exc:
+        raise FormatError(f"not valid .usda text: {exc}") from exc
+    if not ok:
+        raise FormatError("not valid .usda text")
+    return read_stage(Usd.Stage.Open(layer), skeleton_path)
