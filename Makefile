@@ -3,6 +3,9 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 MEDIAPIPE := mediapipe==0.10.21
+# The Khronos glTF validator (npm), for the glTF exporter's tests; run with node.
+NPM_TOOLS := .npm-tools
+GLTF_VALIDATOR := gltf-validator@2.0.0-dev.3.10
 
 .PHONY: install demo test bench clean
 
@@ -13,6 +16,7 @@ $(STAMP): pyproject.toml Makefile
 	# mediapipe's declared requirements would replace opencv-python-headless and numpy 2;
 	# the pose solution needs none of them (DESIGN.md), so it goes in without them.
 	$(PY) -m pip install -q --no-deps $(MEDIAPIPE)
+	npm install --silent --no-audit --no-fund --prefix $(NPM_TOOLS) $(GLTF_VALIDATOR)
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -24,4 +28,4 @@ test: install
 	$(PY) -m pytest -q
 
 clean:
-	rm -rf $(VENV)
+	rm -rf $(VENV) $(NPM_TOOLS)

@@ -37,8 +37,15 @@ _ORDERS = ("XYZ", "XZY", "YZX", "YXZ", "ZXY", "ZYX")
 
 
 def _euler(rotations: Rotation, order: str) -> FloatArray:
-    """Degrees in FBX order ``order`` (first letter applied first, about fixed axes)."""
-    return rotations.as_euler(order.lower(), degrees=True)
+    """X, Y, Z angles (..., 3), degrees, of FBX rotation order ``order`` (first letter applied
+    first, about the parent's fixed axes)."""
+    angles = rotations.as_euler(order.lower(), degrees=True)  # in the order's sequence
+    return angles[..., [order.index(axis) for axis in "XYZ"]]
+
+
+def _from_euler(xyz_degrees: FloatArray, order: str) -> Rotation:
+    """Rotations from X, Y, Z angles (..., 3), degrees, of FBX rotation order ``order``."""
+    return Rotation.from_euler(order.lower(), xyz_degrees[..., ["XYZ".index(axis) for axis in order]], degrees=True)
 
 
 def dumps(
@@ -133,7 +140,7 @@ def _parse(document: Mapping) -> Clip:
     names = tuple(str(node["name"]) for node in nodes)
     parents = tuple(-1 if node["parent"] is None else int(node["parent"]) for node in nodes)
     offsets = np.array([_vector(node["lclTranslation"], f"node {node['name']!r}") for node in nodes])
-    pre = Rotation.from_euler("xyz", [_vector(n["preRotation"], f"node {n['name']!r}") for n in nodes], degrees=True)
+    pre = _from_euler(np.array([_vector(n["preRotation"], f"node {n['name']!r}") for n in nodes]), "XYZ")
     stack = document["animStack"]
     times = np.asarray(stack["keyTimes"]["seconds"], dtype=np.float64)
     n_frames = times.shape[0]
@@ -144,9 +151,10 @@ def _parse(document: Mapping) -> Clip:
     ).copy()
     for curve_node in stack["curveNodes"]:
         j = int(curve_node["node"])
-        values = np.stack([np.asarray(curve_node["curves"][axis], dtype=np.float64) for axis in "XYZ"], axis=1)
-        if values.shape != (n_frames, 3):
+        components = [np.asarray(curve_node["curves"][axis], dtype=np.float64) for axis in "XYZ"]
+        if any(c.shape != (n_frames,) for c in components):
             raise FormatError(f"curves of node {names[j]!r}: expected {n_frames} keys, one per key time")
+        values = np.stack(components, axis=1)
         if curve_node["property"] == "Lcl Translation":
             translations[:, j] = values
         elif curve_node["property"] == "Lcl Rotation":
@@ -160,7 +168,7 @@ def _parse(document: Mapping) -> Clip:
         order = str(node["rotationOrder"]).removeprefix("eEuler")
         if order not in _ORDERS:
             raise FormatError(f"node {names[j]!r}: unknown rotation order {node['rotationOrder']!r}")
-        rotations[:, j] = (pre[j] * Rotation.from_euler(order.lower(), angles[:, j], degrees=True)).as_quat()
+        rotations[:, j] = (pre[j] * _from_euler(angles[:, j], order)).as_quat()
     offsets[1:] = np.median(translations[:, 1:], axis=0)
     file_clip = Clip(
         skeleton=Skeleton(names, parents, offsets, pre.as_quat()),
