@@ -1,8 +1,10 @@
-"""Encoding speed of every exporter: 10 000 frames of the character's skeleton per file.
+"""Encoding speed of every exporter: 10 000 frames per file, budget 2 s each.
 
-Run: ``PYTHONPATH=. python benchmarks/exporters.py [--frames N] [--repeats R]``. Prints, per
-format, the median seconds of ``EXPORTERS[ext](clip)`` (encoding only; ``save`` adds one file
-write) and its ratio to the 2 s budget.
+Run: ``PYTHONPATH=. python benchmarks/exporters.py [--frames N] [--repeats R]``. Two clips: the
+character's 20-joint skeleton (a seeded sweep through every joint's range) and the 38-joint CMU
+skeleton (``../shared/data/mocap/cmu/02_01.bvh`` repeated). Prints, per format, the median
+seconds of ``EXPORTERS[ext](clip)`` (encoding; ``save`` adds one file write), its ratio to the
+budget and the file size.
 """
 
 from __future__ import annotations
@@ -17,10 +19,13 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 
 import numpy as np  # noqa: E402
 
-from exporters import EXPORTERS  # noqa: E402
+from exporters import EXPORTERS, bvh  # noqa: E402
 from physcap.character import Character  # noqa: E402
+from physcap.mocap import CMU_METRES_PER_UNIT  # noqa: E402
+from physcap.records import Clip  # noqa: E402
 
 BUDGET_S = 2.0
+CMU_CLIP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap" / "cmu" / "02_01.bvh"
 
 
 def motion(character: Character, n_frames: int, fps: float = 30.0) -> tuple[np.ndarray, np.ndarray]:
@@ -37,18 +42,19 @@ def motion(character: Character, n_frames: int, fps: float = 30.0) -> tuple[np.n
     return t, qs
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=10_000)
-    parser.add_argument("--repeats", type=int, default=3)
-    args = parser.parse_args()
-    character = Character()
-    clip = character.clip(*motion(character, args.frames))
-    print(f"{args.frames} frames, {len(clip.skeleton.names)} joints, median of {args.repeats} runs")
+def cmu_clip(n_frames: int) -> Clip:
+    """The real CMU walk, repeated up to ``n_frames`` at its own frame rate."""
+    clip = bvh.loads(CMU_CLIP.read_text(), metres_per_unit=CMU_METRES_PER_UNIT)
+    repeat = np.arange(n_frames) % clip.n_frames
+    return Clip(clip.skeleton, np.arange(n_frames) / clip.fps, clip.root_positions[repeat], clip.rotations[repeat])
+
+
+def report(label: str, clip: Clip, repeats: int) -> None:
+    print(f"\n{label}: {clip.n_frames} frames, {len(clip.skeleton.names)} joints, median of {repeats} runs")
     print(f"{'format':<8}{'median s':>10}{'/ 2 s budget':>14}{'size MB':>10}")
     for extension, encode in EXPORTERS.items():
         seconds = []
-        for _ in range(args.repeats):
+        for _ in range(repeats):
             start = time.perf_counter()
             data = encode(clip)
             seconds.append(time.perf_counter() - start)
@@ -56,6 +62,16 @@ def main() -> None:
         size = sum(len(p) for p in parts) / 1e6
         median = float(np.median(seconds))
         print(f"{extension:<8}{median:>10.3f}{median / BUDGET_S:>14.2f}{size:>10.1f}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=10_000)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    character = Character()
+    report("character", character.clip(*motion(character, args.frames)), args.repeats)
+    report("CMU 02_01", cmu_clip(args.frames), args.repeats)
 
 
 if __name__ == "__main__":

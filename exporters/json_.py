@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 from physcap.errors import ConfigError, FormatError
 from physcap.records import Clip, Skeleton
 
-from .axes import from_file, frame_rate, to_file
+from .axes import from_file, frame_rate, quat_multiply, to_file
 
 FloatArray = NDArray[np.float64]
 
@@ -61,7 +61,8 @@ def dumps(
     n_frames, n_joints = clip.n_frames, len(skeleton.names)
     pre = Rotation.from_quat(skeleton.rest_rotations)
     # Local rotation = PreRotation * Lcl Rotation: the curves hold rest^-1 * rotation.
-    lcl = pre[np.tile(np.arange(n_joints), n_frames)].inv() * Rotation.from_quat(file_clip.rotations.reshape(-1, 4))
+    rest_inverse = skeleton.rest_rotations * [-1.0, -1.0, -1.0, 1.0]
+    lcl = Rotation.from_quat(quat_multiply(rest_inverse, file_clip.rotations).reshape(-1, 4))
     # Unwrapping by whole turns keeps each curve continuous, so FBX's interpolation between keys
     # turns the short way; adding 360 degrees to one angle leaves the rotation unchanged.
     angles = np.unwrap(_euler(lcl, order).reshape(n_frames, n_joints, 3), period=360.0, axis=0)

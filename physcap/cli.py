@@ -60,3 +60,25 @@ def character(
     typer.echo(char.summary())
     if urdf is not None:
         typer.echo(f"wrote {urdf}")
+
+
+@app.command()
+def convert(
+    source: Annotated[Path, typer.Argument(help="Animation to read (.bvh, .json, .gltf, .glb, .usda, .usdc).")],
+    target: Annotated[Path, typer.Argument(help="File to write; its extension picks the format.")],
+    source_unit: Annotated[
+        float | None, typer.Option(help="Metres per unit of a BVH source (0.01 = cm, 0.056444 = CMU).")
+    ] = None,
+    body: Annotated[bool, typer.Option(help="USD: add the character's proxy meshes, skinned to the skeleton.")] = False,
+) -> None:
+    """Convert an animation between the exporters' formats."""
+    from exporters import load, save
+
+    from .character import Character
+
+    try:
+        clip = load(source) if source_unit is None else load(source, metres_per_unit=source_unit)
+        written = save(clip, target, **({"proxies": Character().proxies()} if body else {}))
+    except PhyscapError as error:
+        raise fail(error) from error
+    typer.echo(f"wrote {', '.join(map(str, written))}: {clip.n_frames} frames of {len(clip.skeleton.names)} joints")

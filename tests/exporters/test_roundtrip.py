@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import subprocess
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -116,3 +117,15 @@ def test_missing_library_raises_a_helpful_import_error(
         save(character_clip, tmp_path / "walk.usda")
     assert not list(tmp_path.iterdir())
     save(character_clip, tmp_path / "walk.bvh")  # the other formats do not need it
+
+
+def test_convert_command(cmu_walk: Path, tmp_path: Path, cmu_clip: Clip) -> None:
+    target = tmp_path / "walk.glb"
+    result = subprocess.run([sys.executable, "-m", "physcap", "convert", str(cmu_walk), str(target),
+                             "--source-unit", "0.056444"], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert "343 frames of 38 joints" in result.stdout
+    assert_same_motion(load(target), cmu_clip)
+    bad = subprocess.run([sys.executable, "-m", "physcap", "convert", str(target), str(tmp_path / "x.fbx")],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "unknown file extension '.fbx'" in bad.stderr

@@ -150,3 +150,8 @@ def test_the_validators_do_catch_problems(character_clip: Clip) -> None:
     stage.GetRootLayer().pseudoRoot.ClearInfo("upAxis")
     names = {issue.split(":")[0] for issue in validation_issues(stage)}
     assert {"MissingDefaultPrim", "MissingMetersPerUnitMetadata", "MissingUpAxisMetadata"} <= names
+
+
+def test_proxies_for_unknown_joints(cmu_clip: Clip, character: Character) -> None:
+    with pytest.raises(FormatError, match="proxy meshes for joints the skeleton lacks: abdomen"):
+        usd.dumps_usda(cmu_clip, proxies={"abdomen": character.proxies()["abdomen"]})
