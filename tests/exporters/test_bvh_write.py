@@ -88,13 +88,13 @@ import builtins, json, sys
 import bpy
 _open = builtins.open
 builtins.open = lambda f, mode="r", *a, **k: _open(f, mode.replace("U", ""), *a, **k)  # 'rU' fails on 3.11
-bvh_path, out_path = sys.argv[sys.argv.index("--") + 1 :]
+bvh_path, out_path, n_frames = sys.argv[sys.argv.index("--") + 1 :]
 bpy.ops.import_anim.bvh(filepath=bvh_path, global_scale=1.0, axis_forward="-Z", axis_up="Y",
                         update_scene_fps=True, update_scene_duration=True)
 armature = next(o for o in bpy.context.scene.objects if o.type == "ARMATURE")
 scene = bpy.context.scene
 frames = []
-for frame in range(scene.frame_start, scene.frame_end + 1):
+for frame in range(scene.frame_start, scene.frame_start + int(n_frames)):
     scene.frame_set(frame)
     frames.append({b.name: list(armature.matrix_world @ b.head) for b in armature.pose.bones})
 builtins.open = _open
@@ -106,10 +106,11 @@ with open(out_path, "w") as f:
 @pytest.mark.skipif(shutil.which("blender") is None, reason="Blender is not installed (optional)")
 def test_blender_imports_the_same_motion(cmu_clip: Clip, tmp_path: Path) -> None:
     path, script, out = tmp_path / "walk.bvh", tmp_path / "read.py", tmp_path / "poses.json"
-    path.write_text(bvh.dumps(cmu_clip, metres_per_unit=1.0, up="z"))
+    path.write_text(bvh.dumps(cmu_clip, metres_per_unit=1.0))  # Y up, as Blender's importer is told
     script.write_text(BLENDER_SCRIPT)
-    subprocess.run(["blender", "-b", "--factory-startup", "--python", str(script), "--", str(path), str(out)],
-                   check=True, capture_output=True, timeout=300)
+    command = ["blender", "-b", "--factory-startup", "--python", str(script), "--", str(path), str(out),
+               str(cmu_clip.n_frames)]
+    subprocess.run(command, check=True, capture_output=True, timeout=300)
     frames = json.loads(out.read_text())
     names = [n for n in cmu_clip.skeleton.names if not n.endswith("_end")]
     assert len(frames) == cmu_clip.n_frames and sorted(frames[0]) == sorted(names)
