@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated
 
@@ -60,3 +61,44 @@ def character(
     typer.echo(char.summary())
     if urdf is not None:
         typer.echo(f"wrote {urdf}")
+
+
+@app.command()
+def listen(
+    port: Annotated[int | None, typer.Option(help="UDP port [default: 9763, VMC 39539].")] = None,
+    fmt: Annotated[str, typer.Option("--format", help="own (binary or JSON) or vmc.")] = "own",
+    record: Annotated[Path | None, typer.Option(help="Save the received stream as this animation file.")] = None,
+    host: Annotated[str, typer.Option(help="Address to listen on; 0.0.0.0 for every interface.")] = "127.0.0.1",
+    duration: Annotated[float | None, typer.Option(help="Stop after this many seconds [default: Ctrl-C].")] = None,
+) -> None:
+    """Receive a live pose stream, print its rate and loss, and optionally record it."""
+    from .errors import ConfigError
+    from .stream.transport import Receiver, Recorder, run_receiver
+
+    try:
+        if record is not None and fmt != "own":
+            raise ConfigError("--record needs --format own (VMC carries no skeleton to build a clip on)")
+        save = _exporter_save() if record is not None else None
+        recorder = Recorder() if record is not None else None
+        with Receiver(port, host, fmt) as receiver:
+            typer.echo(f"listening on {receiver.address[0]}:{receiver.address[1]} ({fmt})")
+            try:
+                run_receiver(receiver, duration, typer.echo, recorder)
+            except KeyboardInterrupt:
+                typer.echo(f"stopped; {receiver.stats.frames} frames received")
+        if save is not None and recorder is not None and record is not None:
+            save(recorder.clip(), record)
+            typer.echo(f"wrote {record}")
+    except PhyscapError as error:
+        raise fail(error) from error
+
+
+def _exporter_save() -> Callable[..., None]:
+    """``exporters.save``, checked before listening so that no recording is lost for want of it."""
+    from .errors import ConfigError
+
+    try:
+        from exporters import save
+    except ImportError as exc:
+        raise ConfigError(f"--record needs exporters.save, which this build lacks ({exc})") from exc
+    return save
