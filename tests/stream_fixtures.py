@@ -1,0 +1,42 @@
+"""Inputs shared by the stream tests: a real CMU clip, its VMC mapping, and a small rig."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from exporters import bvh
+from physcap.records import Clip, Skeleton
+from physcap.stream.vmc import VmcMapping
+
+CMU_METRES_PER_UNIT = 0.056444
+
+# CMU's rig faces -y in our world with its arms out: a quarter turn about z faces it +x.
+CMU_BONES = {
+    "Hips": "Hips", "LowerBack": "Spine", "Spine1": "Chest", "Neck": "Neck", "Head": "Head",
+    **{f"{side}{cmu}": f"{side}{bone}" for side in ("Left", "Right") for cmu, bone in (
+        ("Shoulder", "Shoulder"), ("Arm", "UpperArm"), ("ForeArm", "LowerArm"), ("Hand", "Hand"),
+        ("UpLeg", "UpperLeg"), ("Leg", "LowerLeg"), ("Foot", "Foot"), ("ToeBase", "Toes"))},
+}
+CMU_TPOSE = {"Hips": tuple(Rotation.from_euler("z", 90, degrees=True).as_quat())}
+
+
+def load_cmu(path: Path) -> Clip:
+    return bvh.loads(path.read_text(), metres_per_unit=CMU_METRES_PER_UNIT)
+
+
+def cmu_mapping(clip: Clip) -> VmcMapping:
+    return VmcMapping(clip.skeleton, CMU_BONES, CMU_TPOSE)
+
+
+def three_joint_skeleton() -> Skeleton:
+    """A rig small enough to read in the golden JSON datagrams."""
+    return Skeleton(("root", "upper", "lower"), (-1, 0, 1), [[0.0, 0.0, 1.0], [0.0, 0.1, -0.5], [0.0, 0.0, -0.4]],
+                    [[0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.6, 0.8], [0.0, 0.0, 0.0, 1.0]])
+
+
+def float32_exact(values: np.ndarray) -> np.ndarray:
+    """Values rounded to float32, the precision of poses on the wire."""
+    return np.asarray(values, dtype=np.float32).astype(np.float64)
