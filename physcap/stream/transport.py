@@ -46,10 +46,13 @@ class SenderStats:
         return self.full + self.refused + self.failed
 
 
-def _address(host: str, port: int) -> tuple:
-    """Resolve once, before streaming, so that ``send`` never waits on a name lookup."""
-    if not 0 < port < 65536:
-        raise ConfigError(f"port must be between 1 and 65535, got {port}")
+def _address(host: str, port: int, listening: bool = False) -> tuple:
+    """Resolve once, before streaming, so that ``send`` never waits on a name lookup.
+
+    A listening socket may ask for port 0: any free port.
+    """
+    if not (0 if listening else 1) <= port < 65536:
+        raise ConfigError(f"port must be between {0 if listening else 1} and 65535, got {port}")
     try:
         family, _, _, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
     except socket.gaierror as exc:
@@ -210,7 +213,7 @@ class Receiver:
             raise ConfigError(f"listen format must be 'own' or 'vmc', got {fmt!r}")
         self.fmt = fmt
         port = (vmc.DEFAULT_VMC_PORT if fmt == "vmc" else protocol.DEFAULT_PORT) if port is None else port
-        family, address = _address(host, port)
+        family, address = _address(host, port, listening=True)
         self._sock = socket.socket(family, socket.SOCK_DGRAM)
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)  # ride out a slow moment
         try:

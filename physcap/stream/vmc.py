@@ -299,10 +299,36 @@ class VmcMessage:
 def decode_bundle(datagram: bytes) -> list[VmcMessage]:
     """The messages of one OSC datagram, decoded by python-osc; ``FormatError`` if it is not OSC."""
     from pythonosc.osc_packet import OscPacket, ParseError
-    from pythonosc.parsing.osc_types import ParseError as TypeParseError
 
+    _check_osc(datagram)
     try:
         packet = OscPacket(datagram)
-    except (ParseError, TypeParseError, ValueError, IndexError, struct.error) as exc:  # python-osc lets some through
+    except (ParseError, ValueError, IndexError, struct.error) as exc:
         raise FormatError(f"not an OSC datagram: {exc}") from exc
     return [VmcMessage(m.message.address, tuple(m.message.params)) for m in packet.messages]
+
+
+# python-osc skips (and logs a warning for) bundle elements it cannot identify and type tags
+# it does not know: checked first, so that a bad datagram is refused whole, without a log storm.
+_KNOWN_TAGS = frozenset(b"ihfdsbrmtTFN[]")
+
+
+def _check_osc(data: bytes) -> None:
+    if data.startswith(b"#bundle\0"):
+        at = len(_BUNDLE_HEADER)
+        if len(data) < at:
+            raise FormatError("OSC bundle: truncated time tag")
+        while at < len(data):
+            size = int.from_bytes(data[at : at + 4], "big", signed=True)
+            if at + 4 > len(data) or size <= 0 or at + 4 + size > len(data):
+                raise FormatError("OSC bundle: element size out of bounds")
+            _check_osc(data[at + 4 : at + 4 + size])
+            at += 4 + size
+    elif data.startswith(b"/"):
+        tags_at = data.find(b"\0") + 4 & ~3
+        if 0 < tags_at < len(data):
+            tags_end = data.find(b"\0", tags_at)
+            if not set(data[tags_at + 1 : tags_end if tags_end >= 0 else len(data)]) <= _KNOWN_TAGS:
+                raise FormatError("OSC message: unknown argument type tag")
+    else:
+        raise FormatError("OSC datagram: neither a message nor a bundle")
