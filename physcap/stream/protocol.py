@@ -71,7 +71,9 @@ class StreamPose:
             raise FormatError(f"stream pose: bad frame index {self.frame_index} or time {self.t}")
         object.__setattr__(self, "root_position", frozen_array(self.root_position, (3,), "root_position"))
         rotations = frozen_array(self.rotations, (-1, 4), "rotations")
-        if np.any(np.abs(np.einsum("ij,ij->i", rotations, rotations) - 1.0) > 2 * _NORM_TOLERANCE):
+        squared_norms = np.einsum("ij,ij->i", rotations, rotations)
+        if rotations.size and not (1.0 - 2 * _NORM_TOLERANCE <= squared_norms.min()
+                                   and squared_norms.max() <= 1.0 + 2 * _NORM_TOLERANCE):
             raise FormatError("stream pose: rotations must be unit quaternions")
         object.__setattr__(self, "rotations", rotations)
         n = len(CONTACT_NAMES)

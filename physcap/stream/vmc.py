@@ -85,6 +85,7 @@ CHARACTER_TPOSE: dict[str, tuple[float, float, float, float]] = {
 # Our world (x forward, y left, z up) to Unity's (X right, Y up, Z forward): a reflection.
 M_UNITY_WORLD: FloatArray = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 M_UNITY_WORLD.flags.writeable = False
+_IDENTITY = np.array([[0.0, 0.0, 0.0, 1.0]])
 
 
 def quat_multiply(a: NDArray, b: NDArray) -> NDArray:
@@ -235,6 +236,8 @@ class VmcEncoder:
         left = np.swapaxes(quat_multiply(k_ancestor_inv[:, None], basis), 1, 2)
         right = np.swapaxes(quat_multiply(basis, k[joints][:, None]), 1, 2)
         self._maps = unity_rotation(basis).T @ left @ right
+        # Hamilton product as a bilinear tensor: (a * b)_i = T_ijk a_j b_k (one einsum per step).
+        self._product = np.moveaxis(quat_multiply(basis[:, None], basis[None, :]), -1, 0)
         self._offsets = offsets
         local_positions = [
             np.zeros(3) if a is None else tpose_position[j] - tpose_position[a] for j, a in zip(joints, ancestors)
@@ -261,10 +264,10 @@ class VmcEncoder:
 
     def bones(self, pose: StreamPose) -> tuple[FloatArray, FloatArray]:
         """Root position (3,) and per-bone (B, 7) position + ``quat_xyzw``, in Unity axes."""
-        local = np.vstack([pose.rotations, [0.0, 0.0, 0.0, 1.0]])
+        local = np.vstack([pose.rotations, _IDENTITY])
         chain = local[self._paths[:, 0]]
         for column in self._paths.T[1:]:  # only rigs with joints between mapped ones
-            chain = quat_multiply(chain, local[column])
+            chain = np.einsum("ijk,bj,bk->bi", self._product, chain, local[column])
         hips = pose.root_position
         world = local[self._hips_path[0]]
         for j in self._hips_path[1:]:  # only rigs whose hips are not the root joint
@@ -273,7 +276,7 @@ class VmcEncoder:
         values = np.zeros((len(self.bone_names), 7))
         values[:, :3] = self.bone_positions
         values[:, 3:] = np.einsum("bij,bj->bi", self._maps, chain)
-        hips_unity = unity_position(hips)
+        hips_unity = M_UNITY_WORLD @ hips
         values[self._hips, :3] = (0.0, hips_unity[1], 0.0)
         return np.array([hips_unity[0], 0.0, hips_unity[2]]), values
 
