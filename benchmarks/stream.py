@@ -97,7 +97,8 @@ def load_test(clip, seconds: float) -> None:
     out(f"  latency ms: median {np.median(ms):.3f}  p90 {np.percentile(ms, 90):.3f}  p99 "
         f"{np.percentile(ms, 99):.3f}  max {ms.max():.3f}   [target p99 <= 2 ms; p99/target "
         f"{np.percentile(ms, 99) / 2.0:.2f}]")
-    out(f"  sender cost us: wall median {np.median(costs) * 1e6:.1f}  p99 {np.percentile(costs, 99) * 1e6:.1f}; "
+    out(f"  sender cost us: wall median {np.median(costs) * 1e6:.1f}  "
+        f"p99 {np.percentile(costs, 99) * 1e6:.1f}; "
         f"CPU median {np.median(cpu) * 1e6:.1f}  p99 {np.percentile(cpu, 99) * 1e6:.1f} (wall minus CPU: "
         f"time the sender waited for a core)")
 
@@ -119,7 +120,8 @@ def sender_cost(clip, fmt: str, frames: int = 20000) -> None:
             costs[k], cpu[k] = time.perf_counter() - t, time.thread_time() - c
     us, cpu_us = costs * 1e6, cpu * 1e6
     stats = streamer.stats
-    out(f"no receiver, {fmt}: {frames} frames, wall median {np.median(us):.1f} us  p99 {np.percentile(us, 99):.1f} us, "
+    out(f"no receiver, {fmt}: {frames} frames, wall median {np.median(us):.1f} us  "
+        f"p99 {np.percentile(us, 99):.1f} us, "
         f"CPU median {np.median(cpu_us):.1f} us per send   [target <= 50 us; median/target "
         f"{np.median(us) / 50:.2f}]   (sent {stats.datagrams}, refused {stats.refused}, full {stats.full}, "
         f"failed {stats.failed})")

@@ -67,9 +67,9 @@ def character(
 def listen(
     port: Annotated[int | None, typer.Option(help="UDP port [default: 9763, VMC 39539].")] = None,
     fmt: Annotated[str, typer.Option("--format", help="own (binary or JSON) or vmc.")] = "own",
-    record: Annotated[Path | None, typer.Option(help="Save the received stream as this animation file.")] = None,
-    host: Annotated[str, typer.Option(help="Address to listen on; 0.0.0.0 for every interface.")] = "127.0.0.1",
-    duration: Annotated[float | None, typer.Option(help="Stop after this many seconds [default: Ctrl-C].")] = None,
+    record: Annotated[Path | None, typer.Option(help="Save the stream as this animation file.")] = None,
+    host: Annotated[str, typer.Option(help="Address to listen on; 0.0.0.0: every interface.")] = "127.0.0.1",
+    duration: Annotated[float | None, typer.Option(help="Seconds to listen [default: until Ctrl-C].")] = None,
 ) -> None:
     """Receive a live pose stream, print its rate and loss, and optionally record it."""
     from .errors import ConfigError

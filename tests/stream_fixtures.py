@@ -33,7 +33,8 @@ def cmu_mapping(clip: Clip) -> VmcMapping:
 
 def three_joint_skeleton() -> Skeleton:
     """A rig small enough to read in the golden JSON datagrams."""
-    return Skeleton(("root", "upper", "lower"), (-1, 0, 1), [[0.0, 0.0, 1.0], [0.0, 0.1, -0.5], [0.0, 0.0, -0.4]],
+    return Skeleton(("root", "upper", "lower"), (-1, 0, 1),
+                    [[0.0, 0.0, 1.0], [0.0, 0.1, -0.5], [0.0, 0.0, -0.4]],
                     [[0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.6, 0.8], [0.0, 0.0, 0.0, 1.0]])
 
 

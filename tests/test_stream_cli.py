@@ -51,7 +51,8 @@ def test_listen_records_a_clip_file(cmu_walk: Path, tmp_path: Path) -> None:
     from exporters import bvh
 
     port, path = free_port(), tmp_path / "streamed.bvh"
-    out, err = stream_into(listen("--port", str(port), "--duration", "3", "--record", str(path)), port, cmu_walk, 40)
+    process = listen("--port", str(port), "--duration", "3", "--record", str(path))
+    out, err = stream_into(process, port, cmu_walk, 40)
     assert f"wrote {path}" in out, err
     recorded = bvh.loads(path.read_text())  # BVH as DCCs expect it: Y up, centimetres
     source = load_cmu(cmu_walk)
@@ -61,7 +62,8 @@ def test_listen_records_a_clip_file(cmu_walk: Path, tmp_path: Path) -> None:
 
 def test_listen_refuses_bad_options_before_listening(tmp_path: Path) -> None:
     result = subprocess.run([sys.executable, "-m", "physcap", "listen", "--format", "vmc", "--record",
-                             str(tmp_path / "x.bvh"), "--duration", "1"], capture_output=True, text=True, timeout=60)
+                             str(tmp_path / "x.bvh"), "--duration", "1"],
+                            capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "--record needs --format own" in result.stderr
     result = subprocess.run([sys.executable, "-m", "physcap", "listen", "--format", "fbx", "--duration", "1"],
                             capture_output=True, text=True, timeout=60)

@@ -21,7 +21,8 @@ from physcap.stream.vmc import VmcEncoder, VmcMapping
 CLIP = load_cmu(CMU / "02_01.bvh")
 SID = protocol.skeleton_id(CLIP.skeleton)
 _POSES = [StreamPose.from_clip(CLIP, 10, np.ones((4, 3))), StreamPose.from_clip(CLIP, 11)]
-_SMALL = StreamPose(1.0, 3, [0.0, 0.0, 1.0], CLIP.rotations[10, :12], [True, False, False, True], np.ones((4, 3)))
+_SMALL = StreamPose(1.0, 3, [0.0, 0.0, 1.0], CLIP.rotations[10, :12], [True, False, False, True],
+                    np.ones((4, 3)))
 OWN = [
     *protocol.encode_skeleton(CLIP.skeleton),
     *protocol.encode_skeleton_json(CLIP.skeleton),
@@ -56,7 +57,8 @@ def mutated(draw: st.DrawFn, valid: list[bytes]) -> bytes:
 
 
 def fuzz(valid: list[bytes]) -> st.SearchStrategy[list[bytes]]:
-    one = st.one_of(st.binary(max_size=1400), mutated(valid), mutated(valid), mutated(valid), st.sampled_from(valid))
+    one = st.one_of(st.binary(max_size=1400), mutated(valid), mutated(valid), mutated(valid),
+                    st.sampled_from(valid))
     return st.lists(one, min_size=DATAGRAMS_PER_EXAMPLE, max_size=DATAGRAMS_PER_EXAMPLE)
 
 
@@ -64,7 +66,9 @@ FUZZ = settings(max_examples=1300, deadline=None, derandomize=True, database=Non
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 
-def test_own_decoder_and_receiver_survive_random_and_mutated_datagrams(caplog: pytest.LogCaptureFixture) -> None:
+def test_own_decoder_and_receiver_survive_random_and_mutated_datagrams(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
     receiver = Receiver(0)
     receiver.close()  # only its decoding is exercised
     seen = {"datagrams": 0, "decoded": 0}

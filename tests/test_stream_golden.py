@@ -72,7 +72,8 @@ def test_golden_frames_decode_to_the_source_values(cmu: Clip) -> None:
 
 
 def test_golden_vmc_bundles_are_what_python_osc_reads(cmu: Clip) -> None:
-    messages = [m.message for i in range(2) for m in OscPacket((GOLDEN / f"vmc_bundle_{i}.bin").read_bytes()).messages]
+    bundles = [(GOLDEN / f"vmc_bundle_{i}.bin").read_bytes() for i in range(2)]
+    messages = [m.message for bundle in bundles for m in OscPacket(bundle).messages]
     assert [m.address for m in messages[:2]] == ["/VMC/Ext/Root/Pos", "/VMC/Ext/Bone/Pos"]
     assert messages[1].params[0] == "Hips" and messages[-1].params == [1.0]
     assert len(messages) == 1 + len(cmu_mapping(cmu).bones) + 2

@@ -32,11 +32,13 @@ def cmu(cmu_walk: Path) -> Clip:
     return load_cmu(cmu_walk)
 
 
-def random_pose(rng: np.random.Generator, joints: int, contacts: bool = True, forces: bool = True) -> StreamPose:
+def random_pose(rng: np.random.Generator, joints: int, contacts: bool = True,
+                forces: bool = True) -> StreamPose:
     """A pose whose values are float32-representable, so the wire carries them exactly."""
     q = rng.normal(size=(joints, 4))
     q = float32_exact(q / np.linalg.norm(q, axis=1, keepdims=True))
-    return StreamPose(float(rng.uniform(0, 1e5)), int(rng.integers(0, 2**32)), float32_exact(rng.normal(size=3)), q,
+    return StreamPose(float(rng.uniform(0, 1e5)), int(rng.integers(0, 2**32)),
+                      float32_exact(rng.normal(size=3)), q,
                       rng.random(4) < 0.5 if contacts else None,
                       float32_exact(rng.normal(scale=400, size=(4, 3))) if forces else None)
 

@@ -48,7 +48,8 @@ def test_loopback_bytes_are_exactly_the_encoded_messages(cmu: Clip) -> None:
                 streamer.send_pose(pose)
         got = [raw.recv(2048) for _ in range(len(protocol.encode_skeleton(cmu.skeleton)) + 3)]
     sid = protocol.skeleton_id(cmu.skeleton)
-    assert got == protocol.encode_skeleton(cmu.skeleton) + [protocol.encode_frame(p, sid, i) for i, p in enumerate(poses)]
+    frames = [protocol.encode_frame(p, sid, i) for i, p in enumerate(poses)]
+    assert got == protocol.encode_skeleton(cmu.skeleton) + frames
 
 
 class FakeSocket:
@@ -72,8 +73,8 @@ def test_drops_are_counted_by_reason_and_never_raised(cmu: Clip, caplog: pytest.
     streamer = Streamer(cmu.skeleton, skeleton_interval=1e9)
     parts = len(protocol.encode_skeleton(cmu.skeleton))
     failures: list[BaseException | None] = [None] * parts + [
-        BlockingIOError(), ConnectionRefusedError(), None, ConnectionRefusedError(), OSError(105, "No buffer"),
-        OSError(113, "No route to host"), None]
+        BlockingIOError(), ConnectionRefusedError(), None, ConnectionRefusedError(),
+        OSError(105, "No buffer"), OSError(113, "No route to host"), None]
     streamer._sock.close()
     streamer._sock = FakeSocket(failures)  # type: ignore[assignment]
     with caplog.at_level(logging.WARNING, logger="physcap.stream.transport"), streamer:
@@ -90,7 +91,8 @@ def test_nobody_listening_is_swallowed_and_counted(cmu: Clip) -> None:
         for i in range(200):
             streamer.send_pose(StreamPose.from_clip(cmu, i))
     assert streamer.stats.frames == 200 and streamer.stats.refused > 0
-    assert streamer.stats.datagrams + streamer.stats.dropped == 200 + len(protocol.encode_skeleton(cmu.skeleton))
+    parts = len(protocol.encode_skeleton(cmu.skeleton))
+    assert streamer.stats.datagrams + streamer.stats.dropped == 200 + parts
 
 
 def test_stream_records_into_the_clip_that_was_sent(cmu: Clip) -> None:
@@ -119,7 +121,8 @@ def test_json_stream_records_too(cmu: Clip) -> None:
     character = Character()
     source = character.clip(np.arange(5) / 30.0, np.tile(character.neutral_q(), (5, 1)))
     recorder = Recorder()
-    with Receiver(0) as receiver, Streamer(source.skeleton, "127.0.0.1", receiver.address[1], "json") as streamer:
+    with Receiver(0) as receiver, \
+            Streamer(source.skeleton, "127.0.0.1", receiver.address[1], "json") as streamer:
         for i in range(source.n_frames):
             streamer.send_pose(StreamPose.from_clip(source, i))
         for message in drain(receiver, 6):

@@ -60,7 +60,8 @@ def reference_bones(clip: Clip, mapping: VmcMapping, i: int) -> dict[str, tuple[
     for j, parent in enumerate(sk.parents):
         rest_world.append(rest_R[j] if parent < 0 else rest_world[parent] @ rest_R[j])
         given = mapping.tpose.get(sk.names[j])
-        tpose.append(quat_to_matrix(np.array(given)) if given is not None else (np.eye(3) if parent < 0 else tpose[parent]))
+        inherited = np.eye(3) if parent < 0 else tpose[parent]
+        tpose.append(quat_to_matrix(np.array(given)) if given is not None else inherited)
     bone = {j: world_R[i, j] @ (tpose[j] @ rest_world[j]).T for j in range(len(sk.names))}
     out = {}
     for name, human in mapping.bones.items():
@@ -127,7 +128,8 @@ def test_character_poses_mean_the_same_on_a_unity_humanoid(character: Character)
     rest = bones_of(character)
     assert np.allclose(rest["LeftUpperArm"].apply([-1, 0, 0]), [0, -1, 0], atol=1e-12)  # arms hang down
     assert np.allclose(rest["RightUpperArm"].apply([1, 0, 0]), [0, -1, 0], atol=1e-12)
-    assert all(np.allclose(r.as_quat(), [0, 0, 0, 1], atol=1e-12) for n, r in rest.items() if "UpperArm" not in n)
+    others = [r for n, r in rest.items() if "UpperArm" not in n]
+    assert all(np.allclose(r.as_quat(), [0, 0, 0, 1], atol=1e-12) for r in others)
     t_pose = bones_of(character, l_shoulder_abduction=np.pi / 2, r_shoulder_abduction=np.pi / 2)
     assert all(np.allclose(abs(r.as_quat()[3]), 1.0, atol=1e-12) for r in t_pose.values())
     knee = bones_of(character, l_knee_flexion=1.0)["LeftLowerLeg"].apply([0, -1, 0])
@@ -151,7 +153,9 @@ def test_bad_mappings_are_refused(bones: dict[str, str], message: str, character
         VmcMapping(character.skeleton, bones)
 
 
-def test_python_osc_server_receives_what_the_streamer_sends(character: Character, character_clip: Clip) -> None:
+def test_python_osc_server_receives_what_the_streamer_sends(
+    character: Character, character_clip: Clip
+) -> None:
     received: list[tuple[str, list]] = []
     dispatcher = Dispatcher()
     dispatcher.set_default_handler(lambda address, *args: received.append((address, list(args))))

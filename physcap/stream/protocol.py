@@ -290,7 +290,8 @@ def encode_skeleton_json(skeleton: Skeleton) -> list[bytes]:
 
     def run(first: int, stop: int) -> dict:
         return {**head, "first_joint": first, "names": list(skeleton.names[first:stop]),
-                "parents": list(skeleton.parents[first:stop]), "offsets": skeleton.offsets[first:stop].tolist(),
+                "parents": list(skeleton.parents[first:stop]),
+                "offsets": skeleton.offsets[first:stop].tolist(),
                 "rest_rotations": skeleton.rest_rotations[first:stop].tolist()}
 
     def fits(first: int, stop: int) -> bool:  # room left for the real part numbers

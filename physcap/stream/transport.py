@@ -110,13 +110,14 @@ class Streamer:
 
     def send(self, t: float, frame_index: int, root_position: np.ndarray, rotations: np.ndarray,
              contacts: np.ndarray | None = None, forces: np.ndarray | None = None) -> None:
-        """Stream one pose (see ``StreamPose`` for shapes and units); never blocks or raises on the network."""
+        """Stream one pose (``StreamPose`` gives shapes and units); never blocks or fails on the network."""
         self.send_pose(StreamPose(t, frame_index, root_position, rotations, contacts, forces))
 
     def send_pose(self, pose: StreamPose) -> None:
         """Stream one ``StreamPose``; drops are counted in ``stats``."""
         if pose.rotations.shape[0] != len(self.skeleton.names):
-            raise FormatError(f"pose has {pose.rotations.shape[0]} joints, the skeleton {len(self.skeleton.names)}")
+            raise FormatError(
+                f"pose has {pose.rotations.shape[0]} joints, the skeleton {len(self.skeleton.names)}")
         if self.stats.frames == 0:
             self._t0 = pose.t
         now = time.monotonic()

@@ -150,7 +150,8 @@ class VmcMapping:
             ):
                 raise RetargetError(
                     f"VMC mapping: {joint!r} -> {bone!r} does not sit below "
-                    f"{'nothing' if ancestor is None else self.bones[names[ancestor]]!r} as in Unity's humanoid"
+                    f"{'nothing' if ancestor is None else self.bones[names[ancestor]]!r}"
+                    " as in Unity's humanoid"
                 )
 
     @classmethod
@@ -212,7 +213,8 @@ class VmcEncoder:
         tpose_position = np.zeros((n, 3))
         for j, parent in enumerate(sk.parents):
             if parent >= 0:
-                tpose_position[j] = tpose_position[parent] + Rotation.from_quat(tpose_world[parent]).apply(offsets[j])
+                turned = Rotation.from_quat(tpose_world[parent]).apply(offsets[j])
+                tpose_position[j] = tpose_position[parent] + turned
         # The VMC bone's world rotation is W_j K_j, W_j the joint's: identity when the joint is in T-pose.
         k = quat_conjugate(tpose_world)
         joints = [sk.names.index(name) for name in sk.names if name in mapping.bones]
@@ -240,12 +242,14 @@ class VmcEncoder:
         self._product = np.moveaxis(quat_multiply(basis[:, None], basis[None, :]), -1, 0)
         self._offsets = offsets
         local_positions = [
-            np.zeros(3) if a is None else tpose_position[j] - tpose_position[a] for j, a in zip(joints, ancestors)
+            np.zeros(3) if a is None else tpose_position[j] - tpose_position[a]
+            for j, a in zip(joints, ancestors)
         ]
         self.bone_positions = unity_position(np.array(local_positions))
         # Each message's bytes up to its seven floats, bundle-element size included: the
         # per-frame work is then one float32 conversion and a join.
-        self._root_prefix = _element(_osc_message(ROOT_ADDRESS, "sfffffff", _osc_string("root") + bytes(28)))[:-28]
+        root = _osc_message(ROOT_ADDRESS, "sfffffff", _osc_string("root") + bytes(28))
+        self._root_prefix = _element(root)[:-28]
         self._prefixes = [
             _element(_osc_message(BONE_ADDRESS, "sfffffff", _osc_string(name) + bytes(28)))[:-28]
             for name in self.bone_names
