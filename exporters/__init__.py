@@ -94,6 +94,15 @@ def _require_finite(clip: Clip) -> None:
             raise FormatError(f"clip {name} contain NaN or infinity: nothing was written")
 
 
+def check_writable(path: Path | str) -> None:
+    """Raise before any work is done if ``save`` could not write ``path``: an unknown
+    extension or a missing folder."""
+    path = Path(path)
+    _lookup(EXPORTERS, path)
+    if not path.parent.is_dir():
+        raise ConfigError(f"cannot write {path}: folder {path.parent} does not exist")
+
+
 def save(clip: Clip, path: Path | str, **options: object) -> list[Path]:
     """Write ``clip`` in the format of ``path``'s extension; returns the files written.
 

@@ -82,3 +82,37 @@ def convert(
     except PhyscapError as error:
         raise fail(error) from error
     typer.echo(f"wrote {', '.join(map(str, written))}: {clip.n_frames} frames of {len(clip.skeleton.names)} joints")
+
+
+@app.command()
+def listen(
+    port: Annotated[int | None, typer.Option(help="UDP port [default: 9763, VMC 39539].")] = None,
+    fmt: Annotated[str, typer.Option("--format", help="own (binary or JSON) or vmc.")] = "own",
+    record: Annotated[Path | None, typer.Option(help="Save the stream as this animation file.")] = None,
+    host: Annotated[str, typer.Option(help="Address to listen on; 0.0.0.0: every interface.")] = "127.0.0.1",
+    duration: Annotated[float | None, typer.Option(help="Seconds to listen [default: until Ctrl-C].")] = None,
+) -> None:
+    """Receive a live pose stream, print its rate and loss, and optionally record it."""
+    from exporters import check_writable, save
+
+    from .errors import ConfigError
+    from .stream.transport import Receiver, Recorder, run_receiver
+
+    try:
+        if record is not None and fmt != "own":
+            raise ConfigError("--record needs --format own (VMC carries no skeleton to build a clip on)")
+        if record is not None:
+            check_writable(record)
+        recorder = Recorder() if record is not None else None
+        with Receiver(port, host, fmt) as receiver:
+            typer.echo(f"listening on {receiver.address[0]}:{receiver.address[1]} ({fmt})")
+            try:
+                run_receiver(receiver, duration, typer.echo, recorder)
+            except KeyboardInterrupt:
+                typer.echo(f"stopped; {receiver.stats.frames} frames received")
+        if recorder is not None and record is not None:
+            save(recorder.clip(), record)
+            typer.echo(f"wrote {record}")
+    except PhyscapError as error:
+        raise fail(error) from error
+
