@@ -7,10 +7,7 @@ from pathlib import Path
 import pytest
 
 from physcap.character import Character
-
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-DATA = SHARED / "data"
-CMU = DATA / "mocap" / "cmu"
+from shared_paths import CMU
 
 
 @pytest.fixture(scope="session")

@@ -8,10 +8,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from exporters import bvh
+from physcap.mocap import CMU_METRES_PER_UNIT
 from physcap.records import Clip, Skeleton
 from physcap.stream.vmc import VmcMapping
-
-CMU_METRES_PER_UNIT = 0.056444
 
 # CMU's rig faces -y in our world with its arms out: a quarter turn about z faces it +x.
 CMU_BONES = {

@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from stream_fixtures import CMU_BONES, CMU_TPOSE, load_cmu
 
-from conftest import CMU
+from shared_paths import CMU
 from physcap.errors import FormatError
 from physcap.stream import protocol
 from physcap.stream.protocol import StreamPose
