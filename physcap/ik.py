@@ -18,6 +18,12 @@ from .character import Character
 FloatArray = NDArray[np.float64]
 ResidualFn = Callable[[FloatArray], tuple[FloatArray, FloatArray]]
 
+# _LEVI_CIVITA[k, 3 i + j] = eps_ijk, so (p @ _LEVI_CIVITA).reshape(3, 3) @ w = w x p.
+_LEVI_CIVITA = np.zeros((3, 3, 3))
+_LEVI_CIVITA[0, 1, 2] = _LEVI_CIVITA[1, 2, 0] = _LEVI_CIVITA[2, 0, 1] = 1.0
+_LEVI_CIVITA[0, 2, 1] = _LEVI_CIVITA[2, 1, 0] = _LEVI_CIVITA[1, 0, 2] = -1.0
+_LEVI_CIVITA = _LEVI_CIVITA.transpose(2, 0, 1).reshape(3, 9)
+
 
 def solve_lm(
     q0: FloatArray,
@@ -55,13 +61,44 @@ def solve_lm(
     return q, cost
 
 
+class PointKinematics:
+    """World positions and linear Jacobians of named character points, in one Pinocchio pass.
+
+    The Jacobians come from the joint Jacobian ``data.J`` (spatial, world origin): a point
+    ``p`` moved by DoF ``k`` has velocity ``v_k + w_k x p``. One vectorised shift replaces a
+    Python-level ``getFrameJacobian`` call per point, which dominated the per-frame cost.
+    """
+
+    def __init__(self, character: Character, names: Sequence[str]) -> None:
+        model = character.model
+        self.character = character
+        self.names = tuple(names)
+        self._frame_ids = character.point_frame_ids(self.names)
+        # support[p, k]: DoF k moves point p (k lies on the chain from the root to it).
+        self._support = np.zeros((len(self.names), model.nv))
+        for p, frame_id in enumerate(self._frame_ids):
+            chain = [j for j in model.supports[model.frames[frame_id].parentJoint] if j > 0]
+            self._support[p, [model.idx_vs[j] for j in chain]] = 1.0
+
+    def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Positions (P, 3) and Jacobians (P, 3, 43) at ``q``."""
+        model, data = self.character.model, self.character.data
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        positions = np.array([data.oMf[i].translation for i in self._frame_ids])
+        # (w_k x p)_i = eps_ijk w_kj p_k: one (P, 3, 3) matrix per point times w (3, nv).
+        jacobian = (positions @ _LEVI_CIVITA).reshape(-1, 3, 3) @ data.J[3:]
+        jacobian += data.J[:3]
+        jacobian *= self._support[:, None, :]
+        return positions, jacobian
+
+
 class PointTargets:
     """The residual block ``w_p (x_p(q) - target_p)`` over named character points."""
 
     def __init__(self, character: Character, names: Sequence[str]) -> None:
-        self.character = character
-        self.names = tuple(names)
-        self._frame_ids = character.point_frame_ids(self.names)
+        self.kinematics = PointKinematics(character, names)
+        self.names = self.kinematics.names
         self.targets = np.zeros((len(names), 3))
         self.weights = np.ones(len(names))
 
@@ -71,14 +108,9 @@ class PointTargets:
         self.weights = np.ones(len(self.names)) if weights is None else np.asarray(weights, dtype=np.float64)
 
     def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
-        model, data = self.character.model, self.character.data
-        pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacements(model, data)
-        positions = np.array([data.oMf[i].translation for i in self._frame_ids])
-        jacobian = np.array([pin.getFrameJacobian(model, data, i, pin.LOCAL_WORLD_ALIGNED)[:3]
-                             for i in self._frame_ids])
+        positions, jacobian = self.kinematics(q)
         w = self.weights[:, None]
-        return ((positions - self.targets) * w).ravel(), (jacobian * w[:, :, None]).reshape(-1, model.nv)
+        return ((positions - self.targets) * w).ravel(), (jacobian * w[:, :, None]).reshape(-1, q.size)
 
 
 def initial_root(character: Character, targets: dict[str, FloatArray]) -> FloatArray:

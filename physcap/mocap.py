@@ -18,9 +18,11 @@ from numpy.typing import NDArray
 from exporters import bvh
 
 from .body import _HEIGHT_FRACTIONS
+from .camera import Intrinsics, invert_transform
+from .conventions import PHYSCAP_POINTS
 from .errors import FormatError
 from .geometry import forward_kinematics
-from .records import Clip
+from .records import Clip, Keypoints
 
 FloatArray = NDArray[np.float64]
 
@@ -100,3 +102,22 @@ def load_points(path: Path, metres_per_unit: float = CMU_METRES_PER_UNIT) -> Moc
         return points_from_clip(bvh.loads(text, metres_per_unit=metres_per_unit))
     except FormatError as exc:
         raise FormatError(f"{path}: {exc}") from exc
+
+
+def keypoints_from_mocap(points: MocapPoints, intrinsics: Intrinsics, T_world_camera: FloatArray) -> list[Keypoints]:
+    """Per frame, the mocap seen by a known camera as ``physcap``-set keypoints: 2D by
+    projection, 3D root-relative (pelvis) in the camera frame; points the mocap lacks get
+    confidence 0."""
+    T_camera_world = invert_transform(T_world_camera)
+    world = points.positions @ T_camera_world[:3, :3].T + T_camera_world[:3, 3]  # (F, P, 3) camera frame
+    names = PHYSCAP_POINTS.names
+    seen = np.array([n in points.names for n in names])
+    cam = np.zeros((len(points.times), len(names), 3))
+    cam[:, seen] = world[:, [points.names.index(n) for n in np.array(names)[seen]]]
+    cam[:, ~seen] = world[:, [points.names.index("pelvis")]]  # unseen: anything finite
+    pixels = intrinsics.project(cam)
+    relative = cam - world[:, [points.names.index("pelvis")]]
+    confidence = seen.astype(np.float64)
+    size = (intrinsics.width, intrinsics.height)
+    return [Keypoints(float(t), PHYSCAP_POINTS.name, pixels[f], relative[f], confidence, size, True)
+            for f, t in enumerate(points.times)]

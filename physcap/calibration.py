@@ -1,0 +1,184 @@
+"""Before tracking: the subject's skeleton and the floor, from the first frames' keypoints.
+
+Skeleton (paper Sec. 4.1): bone lengths are the median over the first frames of the 3D
+detections (``BodyDimensions.from_joint_positions`` on the keypoints mapped to the
+character's points), refined here for what that function cannot see from a detector's set:
+
+- the trunk, when no spine or neck keypoint exists (MediaPipe): the pelvis (the hips'
+  midpoint) to the shoulders' midpoint spans lumbar + thoracic segments and the clavicle
+  rise; those three (and the chest) are scaled together to match it;
+- the clavicle rise, when the thoracic joint and the shoulders are both seen;
+- the foot, from the ankle-heel-toe triangle (heel and toe lie at the same height below the
+  ankle in the character's rest pose).
+
+Then every length is scaled so the standing height is the subject's (``height``; the
+default is ``physcap.body.DEFAULT_HEIGHT``, 1.75 m); ``height=None`` keeps the detector's own
+metric scale (right for mocap, not for a monocular CNN, whose scale is a guess).
+
+MediaPipe's hip and shoulder landmarks lie on the body surface, not at the joint centres:
+they are used as the character's hip and shoulder points without offsets, so the measured hip
+and shoulder widths are the landmarks' (a few centimetres wider than the joint centres), which
+is what lets the fit reproduce them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .body import DEFAULT_HEIGHT, BodyDimensions
+from .camera import (
+    FloorEstimate,
+    Intrinsics,
+    estimate_floor,
+    floor_under_lowest_foot,
+    invert_transform,
+    level_camera_world,
+    world_from_transform,
+)
+from .character import Character
+from .conventions import keypoint_set
+from .errors import ConfigError
+from .kinematic_fit import FitConfig, KinematicFitter
+from .records import Keypoints
+
+FloatArray = NDArray[np.float64]
+
+FLOOR_MODES = ("estimate", "unknown")
+RESTING_SPEED = 0.15  # m/s: a contact point slower than this counts as resting on the floor
+
+
+def point_tracks(keypoints: Sequence[Keypoints], min_confidence: float = 0.5) -> dict[str, FloatArray]:
+    """(F, 3) root-relative 3D tracks of the character points the keypoints observe; NaN where
+    unsure. The pelvis is the hips' midpoint when the set has none."""
+    if not keypoints:
+        raise ConfigError("calibration needs at least one frame of keypoints")
+    kp_set = keypoint_set(keypoints[0].convention)
+    names = {p: kp_set.index(k) for k, p in kp_set.points.items()}
+    positions = np.array([k.positions for k in keypoints])
+    positions[np.array([k.confidence for k in keypoints]) < min_confidence] = np.nan
+    tracks = {p: positions[:, i] for p, i in names.items()}
+    if "pelvis" not in tracks and {"l_hip", "r_hip"} <= tracks.keys():
+        tracks["pelvis"] = 0.5 * (tracks["l_hip"] + tracks["r_hip"])
+    return tracks
+
+
+def _median_distance(tracks: dict[str, FloatArray], a: str, b: str) -> float | None:
+    if a not in tracks or b not in tracks:
+        return None
+    d = np.linalg.norm(tracks[a] - tracks[b], axis=-1)
+    d = d[np.isfinite(d)]
+    return float(np.median(d)) if d.size else None
+
+
+def body_from_keypoints(keypoints: Sequence[Keypoints], height: float | None = DEFAULT_HEIGHT,
+                        min_confidence: float = 0.5) -> BodyDimensions:
+    """Segment lengths measured on the given frames' 3D keypoints, scaled to ``height`` (m)."""
+    tracks = point_tracks(keypoints, min_confidence)
+    dims = BodyDimensions.from_joint_positions({k: v for k, v in tracks.items() if np.isfinite(v).any()})
+    updates: dict[str, float] = {}
+    shoulders = [t for t in (tracks.get("l_shoulder"), tracks.get("r_shoulder")) if t is not None]
+    if "neck" not in tracks and "lumbar" not in tracks and len(shoulders) == 2 and "pelvis" in tracks:
+        trunk = _median_distance({"p": tracks["pelvis"], "s": 0.5 * (shoulders[0] + shoulders[1])}, "p", "s")
+        if trunk is not None:
+            s = trunk / (dims.spine_lower + dims.spine_upper + dims.clavicle_rise)
+            updates |= {k: s * getattr(dims, k) for k in ("spine_lower", "spine_upper", "chest", "clavicle_rise")}
+    half_width = 0.5 * (_median_distance(tracks, "l_shoulder", "r_shoulder") or 0.0)
+    reach = [d for d in (_median_distance(tracks, "thoracic", f"{s}_shoulder") for s in "lr") if d is not None]
+    if reach and half_width > 0.0 and np.mean(reach) > half_width:
+        updates["clavicle_rise"] = float(np.sqrt(np.mean(reach) ** 2 - half_width**2))
+    updates |= _foot(tracks, dims)
+    dims = replace(dims, **updates)
+    if height is None:
+        return dims
+    if not (np.isfinite(height) and 0.5 <= height <= 2.5):
+        raise ConfigError(f"subject height must be between 0.5 and 2.5 m, got {height}")
+    scale = height / dims.height
+    return replace(dims, **{f.name: scale * getattr(dims, f.name) for f in fields(dims)})
+
+
+def _foot(tracks: dict[str, FloatArray], dims: BodyDimensions) -> dict[str, float]:
+    """Ankle height, heel and ball lengths from the ankle-heel-toe triangle, both sides averaged.
+
+    Heel and toe sit ``e = ankle_height - r`` below the ankle, the heel ``h = heel_length - r``
+    behind it, the toe ``a`` ahead: ``a + h = |heel-toe|``, ``a^2 - h^2 = |ankle-toe|^2 -
+    |ankle-heel|^2``. A toe tip stands in for the toe joint, the toe length taken off.
+    """
+    r = dims.contact_radius
+    found = []
+    for side in "lr":
+        toe, extra = (f"{side}_toe", 0.0) if f"{side}_toe" in tracks else (f"{side}_toe_tip", dims.toe_length)
+        d_ht = _median_distance(tracks, f"{side}_heel", toe)
+        d_at = _median_distance(tracks, f"{side}_ankle", toe)
+        d_ah = _median_distance(tracks, f"{side}_ankle", f"{side}_heel")
+        if d_ht is None or d_at is None or d_ah is None or d_ht < 1e-3:
+            continue
+        ahead = 0.5 * (d_ht + (d_at**2 - d_ah**2) / d_ht)
+        behind = d_ht - ahead
+        drop_sq = d_at**2 - ahead**2
+        if ahead - extra > 0.0 and behind > 0.0 and drop_sq > 0.0:
+            found.append((ahead - extra, behind + r, np.sqrt(drop_sq) + r))
+    if not found:
+        return {}
+    ball, heel, ankle = np.mean(found, axis=0)
+    return {"ball_length": float(ball), "heel_length": float(heel), "ankle_height": float(ankle)}
+
+
+@dataclass(frozen=True, slots=True)
+class Calibration:
+    """What tracking needs: the subject's character and the camera's place over the floor."""
+
+    character: Character
+    intrinsics: Intrinsics
+    floor: FloorEstimate
+
+    @property
+    def T_world_camera(self) -> FloatArray:
+        return self.floor.T_world_camera
+
+
+def calibrate(keypoints: Sequence[Keypoints], intrinsics: Intrinsics, fps: float,
+              height: float | None = DEFAULT_HEIGHT, floor: str | FloatArray = "estimate",
+              config: FitConfig | None = None) -> Calibration:
+    """Skeleton and floor from the first frames' keypoints (a few seconds is plenty).
+
+    ``floor``: "estimate" (from resting feet, falling back to "unknown" when they do not
+    support a plane), "unknown" (level camera, floor under the lowest foot), or a given
+    ``T_world_camera`` (4, 4).
+    """
+    character = Character(body_from_keypoints(keypoints, height))
+    if not isinstance(floor, str):
+        T = world_from_transform(floor)
+        # The floor (world z = 0) in camera coordinates: R_wc[2] . x + t_wc[2] = 0.
+        return Calibration(character, intrinsics, FloorEstimate(T[2, :3].copy(), float(T[2, 3]), 1.0, 0.0, 0, "given", T))
+    if floor not in FLOOR_MODES:
+        raise ConfigError(f"floor must be one of {', '.join(FLOOR_MODES)} or a 4x4 transform, got {floor!r}")
+    return Calibration(character, intrinsics, estimate_scene_floor(character, intrinsics, keypoints, fps, floor, config))
+
+
+def estimate_scene_floor(character: Character, intrinsics: Intrinsics, keypoints: Sequence[Keypoints],
+                         fps: float, mode: str = "estimate", config: FitConfig | None = None) -> FloorEstimate:
+    """Fit the frames in a provisional level-camera world, then put a floor under the feet."""
+    provisional = level_camera_world()
+    fitter = KinematicFitter(character, intrinsics, provisional, fps, config)
+    T_camera_world = invert_transform(provisional)
+    feet = []
+    for k in keypoints:
+        pose = fitter.process(k)
+        if pose.valid:
+            feet.append(character.contact_points(pose.q))
+    if not feet:
+        raise ConfigError("floor: no frame with a person to put a floor under")
+    feet_cam = np.array(feet) @ T_camera_world[:3, :3].T + T_camera_world[:3, 3]  # (F, 4, 3)
+    if mode == "estimate" and len(feet_cam) >= 3:
+        speed = np.linalg.norm(np.gradient(feet_cam, axis=0), axis=-1) * fps
+        resting = feet_cam[speed < RESTING_SPEED]
+        try:
+            return estimate_floor(resting)
+        except ConfigError as exc:  # too few or degenerate resting points: assume instead
+            guess = floor_under_lowest_foot(feet_cam.reshape(-1, 3))
+            return replace(guess, method=f"{guess.method} ({exc})")
+    return floor_under_lowest_foot(feet_cam.reshape(-1, 3))
