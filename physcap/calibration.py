@@ -48,7 +48,7 @@ from .records import Keypoints
 FloatArray = NDArray[np.float64]
 
 FLOOR_MODES = ("estimate", "unknown")
-RESTING_SPEED = 0.15  # m/s: a contact point slower than this counts as resting on the floor
+RESTING_HEIGHTS_PER_S = 0.25  # a foot keypoint slower than this in the image counts as resting
 
 
 def point_tracks(keypoints: Sequence[Keypoints], min_confidence: float = 0.5) -> dict[str, FloatArray]:
@@ -161,24 +161,58 @@ def calibrate(keypoints: Sequence[Keypoints], intrinsics: Intrinsics, fps: float
 
 def estimate_scene_floor(character: Character, intrinsics: Intrinsics, keypoints: Sequence[Keypoints],
                          fps: float, mode: str = "estimate", config: FitConfig | None = None) -> FloorEstimate:
-    """Fit the frames in a provisional level-camera world, then put a floor under the feet."""
+    """Fit the frames in a provisional level-camera world, then put a floor under the feet.
+
+    A foot contact counts as resting where its 2D keypoint is still in the image (the fitted
+    depth is far noisier than the 2D); the fitted contact points of resting feet then go to
+    the robust plane fit.
+    """
     provisional = level_camera_world()
     fitter = KinematicFitter(character, intrinsics, provisional, fps, config)
     T_camera_world = invert_transform(provisional)
-    feet = []
-    for k in keypoints:
+    feet, resting_rows = [], []
+    resting = _resting_contacts(keypoints, fps, config.min_confidence if config else FitConfig().min_confidence)
+    for k, still in zip(keypoints, resting):
         pose = fitter.process(k)
         if pose.valid:
             feet.append(character.contact_points(pose.q))
+            resting_rows.append(still)
     if not feet:
         raise ConfigError("floor: no frame with a person to put a floor under")
     feet_cam = np.array(feet) @ T_camera_world[:3, :3].T + T_camera_world[:3, 3]  # (F, 4, 3)
-    if mode == "estimate" and len(feet_cam) >= 3:
-        speed = np.linalg.norm(np.gradient(feet_cam, axis=0), axis=-1) * fps
-        resting = feet_cam[speed < RESTING_SPEED]
+    if mode == "estimate":
         try:
-            return estimate_floor(resting)
+            return estimate_floor(feet_cam[np.array(resting_rows)])
         except ConfigError as exc:  # too few or degenerate resting points: assume instead
             guess = floor_under_lowest_foot(feet_cam.reshape(-1, 3))
             return replace(guess, method=f"{guess.method} ({exc})")
     return floor_under_lowest_foot(feet_cam.reshape(-1, 3))
+
+
+def _resting_contacts(keypoints: Sequence[Keypoints], fps: float, min_confidence: float) -> NDArray[np.bool_]:
+    """(F, 4) contacts (``CONTACT_NAMES``) whose 2D keypoint moves less than
+    ``RESTING_HEIGHTS_PER_S`` body heights per second (central difference over +-2 frames)."""
+    kp_set = keypoint_set(keypoints[0].convention)
+    by_point = {p: kp_set.index(k) for k, p in kp_set.points.items()}
+    columns = []
+    for side in "lr":
+        columns += [by_point.get(f"{side}_heel"), by_point.get(f"{side}_toe", by_point.get(f"{side}_toe_tip"))]
+    xy = np.array([k.image_xy for k in keypoints])
+    confident = np.array([k.confidence for k in keypoints]) >= min_confidence
+    seen_xy = np.where(confident[..., None], xy, np.nan)
+    still = np.zeros((len(keypoints), len(columns)), dtype=bool)
+    if len(keypoints) < 5:
+        return still
+    ys = np.where(confident, xy[..., 1], np.nan)
+    rows = confident.any(axis=1)
+    body = np.full(len(keypoints), np.nan)
+    body[rows] = np.nanmax(ys[rows], axis=1) - np.nanmin(ys[rows], axis=1)  # the person's height, px
+    for c, column in enumerate(columns):
+        if column is None:
+            continue
+        track = seen_xy[:, column]
+        speed = np.full(len(track), np.inf)
+        speed[2:-2] = np.linalg.norm(track[4:] - track[:-4], axis=1) * fps / 4.0
+        with np.errstate(invalid="ignore"):
+            still[:, c] = np.nan_to_num(speed, nan=np.inf) < RESTING_HEIGHTS_PER_S * np.nan_to_num(body, nan=0.0)
+    return still

@@ -29,9 +29,12 @@ FloatArray = NDArray[np.float64]
 # Default focal length: the longer image side in pixels, i.e. a 53.1 degree field of view
 # across it, typical of phone and webcam video.
 DEFAULT_FOCAL_PER_LONG_SIDE = 1.0
-# Upright cameras: a floor normal (or an estimated one) more than this far from the level
-# camera's "up" is refused as implausible.
-MAX_FLOOR_TILT_DEG = 45.0
+# Sanity limits on an estimated floor (monocular depth is noisy along the camera rays, and a
+# plane through those rays fits noisy points too): tilt from a level camera's floor, camera
+# height above it, and the inliers' spread across their narrower in-plane direction.
+MAX_FLOOR_TILT_DEG = 30.0
+MIN_CAMERA_HEIGHT = 0.1
+MIN_FLOOR_SPREAD = 0.03
 _UP_LEVEL_CAMERA = np.array([0.0, -1.0, 0.0])
 
 
@@ -165,8 +168,9 @@ def estimate_floor(
 ) -> FloorEstimate:
     """Robust plane through resting foot points (N, 3), camera frame: RANSAC then least squares.
 
-    Raises ``ConfigError`` when the points cannot support a plane (too few, collinear, or a
-    plane tilted more than ``MAX_FLOOR_TILT_DEG`` from a level camera's floor).
+    Raises ``ConfigError`` when the points cannot support a plane: too few, spread along a
+    line (narrower than ``MIN_FLOOR_SPREAD``), tilted more than ``MAX_FLOOR_TILT_DEG`` from a
+    level camera's floor, or passing within ``MIN_CAMERA_HEIGHT`` of the camera.
     """
     points = np.asarray(foot_points, dtype=np.float64).reshape(-1, 3)
     points = points[np.all(np.isfinite(points), axis=1)]
@@ -180,19 +184,20 @@ def estimate_floor(
     ok = lengths > 1e-6
     normals = normals[ok] / lengths[ok, None]
     normals *= np.where(normals @ _UP_LEVEL_CAMERA < 0.0, -1.0, 1.0)[:, None]
-    ok_tilt = normals @ _UP_LEVEL_CAMERA > np.cos(np.radians(MAX_FLOOR_TILT_DEG))
-    if not np.any(ok_tilt):
-        raise ConfigError("floor estimation: the foot points do not span a plausible floor plane")
-    normals, anchors = normals[ok_tilt], a[ok][ok_tilt]
+    anchors = a[ok]
     offsets = -np.einsum("ij,ij->i", normals, anchors)
+    plausible = (normals @ _UP_LEVEL_CAMERA > np.cos(np.radians(MAX_FLOOR_TILT_DEG))) & (offsets > MIN_CAMERA_HEIGHT)
+    if not np.any(plausible):
+        raise ConfigError("floor estimation: the foot points do not span a plausible floor plane")
+    normals, offsets = normals[plausible], offsets[plausible]
     counts = (np.abs(points @ normals.T + offsets) < inlier_distance).sum(axis=0)
     best = int(np.argmax(counts))
     inliers = np.abs(points @ normals[best] + offsets[best]) < inlier_distance
     normal, offset = _fit_plane(points[inliers])
     if normal @ _UP_LEVEL_CAMERA < 0.0:
         normal, offset = -normal, -offset
-    if normal @ _UP_LEVEL_CAMERA < np.cos(np.radians(MAX_FLOOR_TILT_DEG)):
-        raise ConfigError("floor estimation: the fitted plane is tilted implausibly far from level")
+    if normal @ _UP_LEVEL_CAMERA < np.cos(np.radians(MAX_FLOOR_TILT_DEG)) or offset < MIN_CAMERA_HEIGHT:
+        raise ConfigError("floor estimation: the fitted plane is implausible (too tilted, or through the camera)")
     distances = points @ normal + offset
     inliers = np.abs(distances) < inlier_distance
     return FloorEstimate(normal, offset, float(inliers.mean()), float(np.sqrt(np.mean(distances[inliers] ** 2))),
@@ -203,8 +208,8 @@ def _fit_plane(points: FloatArray) -> tuple[FloatArray, float]:
     """Least-squares plane (unit normal, offset) through points (N >= 3, 3)."""
     centre = points.mean(axis=0)
     _, singular, vt = np.linalg.svd(points - centre, full_matrices=False)
-    if singular[1] < 1e-3 * max(singular[0], 1e-12):
-        raise ConfigError("floor estimation: the foot points are collinear")
+    if len(points) < 3 or singular[1] / np.sqrt(len(points)) < MIN_FLOOR_SPREAD:
+        raise ConfigError("floor estimation: the resting foot points lie along a line, not over an area")
     normal = vt[2]
     return normal, float(-normal @ centre)
 

@@ -60,3 +60,29 @@ def character(
     typer.echo(char.summary())
     if urdf is not None:
         typer.echo(f"wrote {urdf}")
+
+
+@app.command()
+def keypoints(
+    source: Annotated[str, typer.Argument(help="Video file, folder of images, or webcam:N.")],
+    output: Annotated[Path, typer.Option("--output", "-o", help="Keypoint file to write (.npz).")],
+    max_width: Annotated[int, typer.Option(help="Downscale wider frames to this width for the CNN.")] = 640,
+    fps: Annotated[float | None, typer.Option(help="Frame rate of an image folder (default 30).")] = None,
+) -> None:
+    """Run the pose CNN over a video and record its keypoints (docs/keypoint-format.md)."""
+    from rich.progress import Progress
+
+    from .detect import MediaPipePose
+    from .keypoint_file import record, save
+    from .sources import open_source
+
+    try:
+        with open_source(source, fps) as frames, MediaPipePose(max_width) as detector, Progress() as bar:
+            task = bar.add_task("keypoints", total=frames.frame_count)
+            recording = record(frames, detector.process, frames.fps, source=str(source),
+                               on_frame=lambda _: bar.advance(task))
+        save(recording, output)
+    except PhyscapError as error:
+        raise fail(error) from error
+    missing = sum(1 for k in recording if not k.confidence.any())
+    typer.echo(f"wrote {output}: {recording.n_frames} frames, {missing} without a person")

@@ -171,7 +171,7 @@ class KinematicEnergy:
         r[self._depth] = self._w_depth * (self.view_axis @ (root - self._root_prev))
         r[self._anchor] = self.config.w_anchor * (self.view_axis @ (root - self._aligned_root))
         r[self._prior] = self.config.w_prior * q[6:]
-        return r, J
+        return r.copy(), J.copy()  # the solver keeps the last accepted pair while it tries another
 
 
 @dataclass(frozen=True, slots=True)
