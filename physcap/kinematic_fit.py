@@ -2,15 +2,19 @@
 
 Per frame, the character's configuration ``q`` minimises
 
-    E_kin = E_IK + E_proj + E_smooth + E_depth (+ a weak posture prior)
+    E_kin = E_IK + E_proj + E_smooth + E_depth (+ E_anchor + a weak posture prior)
 
 - E_IK: character points, relative to the root, against the detector's root-relative 3D
   keypoints (turned into the world frame and rescaled to the character's bone lengths);
 - E_proj: the points projected through the intrinsics against the 2D keypoints; with fixed
   bone lengths this is what places the root in depth;
 - E_smooth: the root's acceleration; E_depth: the root's velocity along the camera axis;
-- the prior pulls joint angles towards the rest pose with a small weight, to settle DoFs no
-  keypoint observes (the neck, the split of a trunk bend between lumbar and thoracic joints).
+- two additions of ours: E_anchor ties the root's depth to the translation that best lays the
+  detection's own 3D over its 2D (closed form, linear in the translation). Without it the
+  depth drifts by a few centimetres whenever the character's fixed proportions cannot
+  reproduce a pose exactly, since a 1-pixel size error at 5 m is 25 mm of depth. And a weak
+  prior pulls joint angles towards the rest pose, to settle DoFs no keypoint observes (the
+  neck for MediaPipe, the split of a trunk bend between the lumbar and thoracic joints).
 
 It is solved by bounded Levenberg-Marquardt (``physcap.ik.solve_lm``) with analytic Jacobians,
 warm-started from the previous frame, inside the joint limits; then the 1-euro filter smooths

@@ -37,3 +37,30 @@ def test_bad_options_fail_cleanly_and_write_nothing(tmp_path: Path) -> None:
     result = physcap("character", "--urdf", str(tmp_path / "missing" / "x.urdf"))
     assert result.returncode == 2 and "does not exist" in result.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_keypoints_command_records_a_folder_and_refuses_bad_video(tmp_path: Path) -> None:
+    import itertools
+
+    import cv2
+
+    from conftest import DATA
+    from physcap import keypoint_file
+    from physcap.sources import VideoSource
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    with VideoSource(DATA / "video" / "pose2sim_balancing_cam01.mp4") as video:
+        for frame in itertools.islice(video, 4):
+            cv2.imwrite(str(frames / f"{frame.index:03d}.jpg"), cv2.resize(frame.image, (270, 480)))
+    output = tmp_path / "kp.npz"
+    result = physcap("keypoints", str(frames), "-o", str(output), "--fps", "60")
+    assert result.returncode == 0, result.stderr
+    assert "4 frames, 0 without a person" in result.stdout
+    recording = keypoint_file.load(output)
+    assert recording.n_frames == 4 and recording.fps == 60.0 and recording.image_size == (270, 480)
+    broken = tmp_path / "broken.mp4"
+    broken.write_bytes(b"\x00" * 1000)
+    result = physcap("keypoints", str(broken), "-o", str(tmp_path / "none.npz"))
+    assert result.returncode == 2 and "cannot decode any frame" in result.stderr
+    assert not (tmp_path / "none.npz").exists()
