@@ -34,7 +34,7 @@ from .character import Character
 from .conventions import keypoint_set
 from .errors import ConfigError
 from .ik import PointKinematics, solve_lm
-from .records import KinematicPose, Keypoints
+from .records import Keypoints, KinematicPose
 
 FloatArray = NDArray[np.float64]
 
@@ -240,6 +240,9 @@ class KinematicFitter:
 
     def process(self, keypoints: Keypoints) -> KinematicPose:
         """The kinematic pose for the next frame's keypoints."""
+        if keypoints.image_size != (self.intrinsics.width, self.intrinsics.height):
+            raise ConfigError(f"t={keypoints.t:.3f}s: keypoints of a {keypoints.image_size[0]}x{keypoints.image_size[1]} "
+                              f"image, but the intrinsics are for {self.intrinsics.width}x{self.intrinsics.height}")
         mapping, energy = self._energy(keypoints.convention)
         c = self.config
         conf = keypoints.confidence[mapping.keypoint_indices]

@@ -11,7 +11,8 @@ import pytest
 from physcap.calibration import body_from_keypoints, calibrate
 from physcap.camera import Intrinsics, look_at
 from physcap.character import Character
-from physcap.kinematic_fit import FitConfig, KinematicEnergy, KinematicFitter, OneEuroFilter, interpolate_invalid
+from physcap.errors import ConfigError
+from physcap.kinematic_fit import FitConfig, KinematicFitter, OneEuroFilter, interpolate_invalid
 from physcap.mocap import MocapPoints, keypoints_from_mocap, load_points
 from physcap.records import Keypoints
 
@@ -102,11 +103,11 @@ def test_one_euro_filter_passes_constants_and_follows_steps() -> None:
 
 
 def test_fitter_refuses_bad_settings(walk) -> None:
-    from physcap.errors import ConfigError
-
     with pytest.raises(ConfigError, match="frame rate"):
         KinematicFitter(Character(), CAMERA, np.eye(4), 0.0)
     with pytest.raises(ConfigError, match="w_proj"):
         FitConfig(w_proj=-1.0)
+    with pytest.raises(ConfigError, match="intrinsics are for 640x480"):
+        KinematicFitter(Character(), Intrinsics.default(640, 480), walk[1], 30.0).process(walk[2][0])
     with pytest.raises(ConfigError, match="floor must be"):
         calibrate(walk[2][:5], CAMERA, 30.0, floor="ceiling")
