@@ -56,15 +56,16 @@ def mocap_clip(name: str, max_frames: int | None) -> dict[str, float]:
     character = calibration.character
     fitter = KinematicFitter(character, camera, T_world_camera, 30.0)
     rows = [character.point_names.index(n) for n in points.names]
-    errors, root_errors, times = [], [], []
+    errors, root_errors, times, cpu = [], [], [], []
     for f, k in enumerate(keypoints):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         pose = fitter.process(k)
         times.append(time.perf_counter() - start)
+        cpu.append(time.thread_time() - start_cpu)
         errors.append(np.linalg.norm(character.point_positions(pose.q)[rows] - points.positions[f], axis=1).mean())
         root_errors.append(np.linalg.norm(pose.q[:3] - pelvis[f]))
     return {"frames": len(keypoints), "mpjpe_mm": 1000 * np.mean(errors), "root_mm": 1000 * np.mean(root_errors),
-            "fit_ms": 1000 * np.median(times[1:])}
+            "fit_ms": 1000 * np.median(times[1:]), "fit_cpu_ms": 1000 * np.median(cpu[1:])}
 
 
 def video_clip(name: str, max_frames: int | None) -> dict[str, float]:
@@ -88,11 +89,12 @@ def video_clip(name: str, max_frames: int | None) -> dict[str, float]:
     kp_rows, point_rows = (np.array(x) for x in zip(*pairs))
     one_core()
     fitter = KinematicFitter(character, camera, calibration.T_world_camera, fps)
-    errors, fit_times, bones, flagged, nan = [], [], [], 0, 0
+    errors, fit_times, cpu, bones, flagged, nan = [], [], [], [], 0, 0
     for k in keypoints:
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         pose = fitter.process(k)
         fit_times.append(time.perf_counter() - start)
+        cpu.append(time.thread_time() - start_cpu)
         nan += int(not np.all(np.isfinite(pose.q)))
         if not pose.valid:
             flagged += 1
@@ -110,6 +112,7 @@ def video_clip(name: str, max_frames: int | None) -> dict[str, float]:
             "reproj_px640": float(np.median(errors_all)), "reproj_p90": float(np.percentile(errors_all, 90)),
             "bone_range_mm": 1000 * float(np.ptp(np.array(bones), axis=0).max()),
             "cnn_fps": 1000 / cnn_ms, "cnn_fit_fps": 1000 / (cnn_ms + fit_ms), "fit_ms": fit_ms,
+            "fit_cpu_ms": 1000 * np.median(cpu),
             "floor": calibration.floor.describe()}
 
 
@@ -118,13 +121,14 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="Fewer frames per clip (for a smoke run).")
     args = parser.parse_args()
     limit = 60 if args.quick else None
-    fit_ms = []
+    fit_ms, fit_cpu_ms = [], []
     print("mocap (CMU, projected through a known camera, generic 'physcap' keypoints, 30 fps)")
     print("  target: MPJPE <= 25 mm, root <= 30 mm")
     one_core()
     for name in MOCAP_CLIPS:
         r = mocap_clip(name, limit)
         fit_ms.append(r["fit_ms"])
+        fit_cpu_ms.append(r["fit_cpu_ms"])
         print(f"  {name}: {r['frames']:4d} frames  MPJPE {r['mpjpe_mm']:5.1f} mm  root {r['root_mm']:5.1f} mm  "
               f"fit {r['fit_ms']:.2f} ms")
     one_core(False)
@@ -133,14 +137,17 @@ def main() -> None:
     for name in VIDEOS:
         r = video_clip(name, limit)
         fit_ms.append(r["fit_ms"])
+        fit_cpu_ms.append(r["fit_cpu_ms"])
         print(f"  {name}: {r['frames']} frames, {r['no_person']} with no person, {r['flagged']} flagged, "
               f"{r['nan']} with NaN")
         print(f"    reprojection median {r['reproj_px640']:.2f} px (p90 {r['reproj_p90']:.1f}) at 640 wide; "
               f"bone length range over time {r['bone_range_mm']:.2g} mm")
         print(f"    CNN {r['cnn_fps']:.1f} fps, CNN + fit {r['cnn_fit_fps']:.1f} fps, fit {r['fit_ms']:.2f} ms")
         print(f"    {r['floor']}")
-    print(f"kinematic fit, one core, median per clip: {', '.join(f'{m:.2f}' for m in fit_ms)} ms "
-          f"(worst {max(fit_ms):.2f} ms; target <= 2 ms, ratio {max(fit_ms) / 2.0:.2f})")
+    print("kinematic fit on one core, median per clip (target <= 2 ms; wall time counts other processes' load)")
+    for label, values in (("wall", fit_ms), ("cpu ", fit_cpu_ms)):
+        print(f"  {label}: {', '.join(f'{m:.2f}' for m in values)} ms  (worst {max(values):.2f} ms, "
+              f"ratio to target {max(values) / 2.0:.2f})")
 
 
 if __name__ == "__main__":

@@ -60,6 +60,7 @@ class FitConfig:
     min_confidence: float = 0.5  # keypoints below it are ignored
     min_keypoints: int = 8  # fewer usable keypoints: the frame is flagged and the pose held
     iterations: int = 6  # warm-started frames
+    tolerance: float = 1e-3  # stop once an iteration lowers the cost by less than this share
     cold_iterations: int = 60  # the first frame, and after a gap
     reinit_after: float = 0.5  # seconds without a person before a cold restart
     # 1-euro filter on q: cutoff (Hz) = min_cutoff + beta * |speed|, speed in rad/s for
@@ -70,7 +71,8 @@ class FitConfig:
     filter_d_cutoff: float = 4.0
 
     def __post_init__(self) -> None:
-        for name in ("w_ik", "w_proj", "w_smooth", "w_depth", "w_anchor", "w_prior", "filter_beta", "filter_beta_root"):
+        for name in ("w_ik", "w_proj", "w_smooth", "w_depth", "w_anchor", "w_prior", "filter_beta", "filter_beta_root",
+                     "tolerance"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0.0):
                 raise ConfigError(f"fit: {name} must be a non-negative number, got {getattr(self, name)}")
         if self.iterations < 1 or self.cold_iterations < 1 or self.min_keypoints < 3:
@@ -262,7 +264,7 @@ class KinematicFitter:
         depth = float(self.R_wc[:, 2] @ (aligned - self.T_world_camera[:3, 3]))
         energy.set_frame(relative, pixels, weights, self._roots, aligned, max(depth, 0.1))
         iterations = c.cold_iterations if cold else c.iterations
-        q, _ = solve_lm(q0, energy, self.character.q_lower, self.character.q_upper, iterations)
+        q, _ = solve_lm(q0, energy, self.character.q_lower, self.character.q_upper, iterations, c.tolerance)
         if cold:
             self._filter.reset()
         self._q_fit = q
