@@ -201,6 +201,10 @@ class Character:
         self._point_ids = [self.model.getFrameId(n, pin.FrameType.OP_FRAME) for n in self.point_names]
         self._contact_ids = [self.model.getFrameId(n, pin.FrameType.OP_FRAME) for n in CONTACT_NAMES]
         self.contact_radius = self.dims.contact_radius
+        self._joint_axes = np.array([dof.axis for link in self.links for dof in link.dofs])  # (37, 3)
+        self._link_dof_columns = [
+            [self.dof_index(dof.name) - 6 for dof in link.dofs] for link in self.links[1:]
+        ]
 
     @classmethod
     def from_height(cls, height: float, mass: float = DEFAULT_MASS) -> Character:
@@ -330,13 +334,16 @@ class Character:
     def local_rotations(self, qs: FloatArray) -> FloatArray:
         """Per-link rotations relative to the parent, (F, L, 3, 3), from configurations (F, 43)."""
         qs = np.atleast_2d(qs)
-        rotations = np.zeros((qs.shape[0], len(self.links), 3, 3))
+        n = qs.shape[0]
+        rotations = np.zeros((n, len(self.links), 3, 3))
         rotations[:, 0] = Rotation.from_euler("ZYX", qs[:, 3:6]).as_matrix()
-        for i, link in enumerate(self.links[1:], start=1):
-            R = np.broadcast_to(np.eye(3), (qs.shape[0], 3, 3))
-            for dof in link.dofs:
-                angles = qs[:, self.dof_index(dof.name)]
-                R = R @ Rotation.from_rotvec(np.outer(angles, dof.axis)).as_matrix()
+        # One batched conversion for all 37 revolute DoFs, then each link's product in order.
+        dof_R = Rotation.from_rotvec((qs[:, 6:, None] * self._joint_axes).reshape(-1, 3)).as_matrix()
+        dof_R = dof_R.reshape(n, -1, 3, 3)
+        for i, columns in enumerate(self._link_dof_columns, start=1):
+            R = dof_R[:, columns[0]]
+            for column in columns[1:]:
+                R = R @ dof_R[:, column]
             rotations[:, i] = R
         return rotations
 
