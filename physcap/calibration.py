@@ -29,7 +29,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from .body import DEFAULT_HEIGHT, BodyDimensions
+from .body import DEFAULT_HEIGHT, DEFAULT_MASS, BodyDimensions
 from .camera import (
     FloorEstimate,
     Intrinsics,
@@ -142,14 +142,14 @@ class Calibration:
 
 def calibrate(keypoints: Sequence[Keypoints], intrinsics: Intrinsics, fps: float,
               height: float | None = DEFAULT_HEIGHT, floor: str | FloatArray = "estimate",
-              config: FitConfig | None = None) -> Calibration:
+              config: FitConfig | None = None, mass: float = DEFAULT_MASS) -> Calibration:
     """Skeleton and floor from the first frames' keypoints (a few seconds is plenty).
 
     ``floor``: "estimate" (from resting feet, falling back to "unknown" when they do not
     support a plane), "unknown" (level camera, floor under the lowest foot), or a given
     ``T_world_camera`` (4, 4).
     """
-    character = Character(body_from_keypoints(keypoints, height))
+    character = Character(body_from_keypoints(keypoints, height), mass)
     if not isinstance(floor, str):
         T = world_from_transform(floor)
         # The floor (world z = 0) in camera coordinates: R_wc[2] . x + t_wc[2] = 0.

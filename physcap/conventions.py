@@ -5,9 +5,12 @@ Code never indexes keypoints by literal numbers: it looks names up here.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+
+import numpy as np
 
 from .errors import FormatError
+from .records import Keypoints
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,3 +70,25 @@ def keypoint_set(name: str) -> KeypointSet:
         return SETS[name]
     except KeyError:
         raise FormatError(f"unknown keypoint set {name!r}; known: {', '.join(sorted(SETS))}") from None
+
+
+def to_keypoint_set(keypoints: Keypoints, target: KeypointSet) -> Keypoints:
+    """``keypoints`` re-laid in ``target``'s order, through the character points both sets
+    name; target keypoints with no counterpart get confidence 0 (and the root's position)."""
+    if keypoints.convention == target.name:
+        return keypoints
+    source = keypoint_set(keypoints.convention)
+    by_point = {point: source.index(name) for name, point in source.points.items()}
+    columns = np.array([by_point.get(target.points.get(name, ""), -1) for name in target.names])
+    seen = columns >= 0
+    if not np.any(seen):
+        raise FormatError(f"keypoint sets {source.name!r} and {target.name!r} share no character point")
+    filler = int(columns[seen][0])
+    taken = np.where(seen, columns, filler)
+    return replace(
+        keypoints,
+        convention=target.name,
+        image_xy=keypoints.image_xy[taken],
+        positions=keypoints.positions[taken],
+        confidence=np.where(seen, keypoints.confidence[taken], 0.0),
+    )

@@ -83,3 +83,19 @@ def test_keypoint_sets_name_character_points(character) -> None:
 def test_skeleton_rest_rotations_default_to_identity() -> None:
     skeleton = two_bone_skeleton()
     np.testing.assert_array_equal(skeleton.rest_rotations, np.tile([0, 0, 0, 1.0], (3, 1)))
+
+
+def test_keypoints_change_set_through_character_points() -> None:
+    from physcap.conventions import MEDIAPIPE_33, PHYSCAP_POINTS, to_keypoint_set
+    from physcap.records import Keypoints
+
+    n = len(PHYSCAP_POINTS.names)
+    source = Keypoints(0.5, "physcap", np.arange(2 * n).reshape(n, 2), np.arange(3 * n).reshape(n, 3),
+                       np.full(n, 0.9), (640, 480))
+    moved = to_keypoint_set(source, MEDIAPIPE_33)
+    assert moved.convention == "mediapipe33" and moved.image_xy.shape == (33, 2)
+    heel = PHYSCAP_POINTS.index("l_heel")
+    np.testing.assert_array_equal(moved.image_xy[MEDIAPIPE_33.index("left_heel")], source.image_xy[heel])
+    assert moved.confidence[MEDIAPIPE_33.index("nose")] == 0.0
+    assert moved.confidence[MEDIAPIPE_33.index("left_heel")] == 0.9
+    assert to_keypoint_set(moved, MEDIAPIPE_33) is moved

@@ -1,0 +1,372 @@
+"""The real-time capture pipeline: frames (or recorded keypoints) to exported animation.
+
+Per frame: Stage I (CNN in a background thread, overlapped with everything else on the
+second core; then the kinematic fit), Stage II (contacts), Stage III (physics), optional
+retargeting, the UDP stream and the preview. Memory stays bounded: frames are dropped as
+soon as they are processed; per frame only the 43 coordinates and the contact data are
+kept, for the exported clip and the report.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+import exporters
+
+from . import keypoint_file
+from .body import DEFAULT_HEIGHT, DEFAULT_MASS
+from .calibration import Calibration, calibrate
+from .camera import Intrinsics, invert_transform
+from .contacts import ContactDetector
+from .conventions import MEDIAPIPE_33, to_keypoint_set
+from .detect import MediaPipePose, has_person
+from .errors import ConfigError, FormatError
+from .files import write_atomic
+from .kinematic_fit import KinematicFitter
+from .metrics import foot_skating, jitter, non_penetration
+from .physics import PhysicsOptimiser
+from .preview import PreviewWriter, SkeletonPainter, plot_contacts_and_forces
+from .records import CONTACT_NAMES, Frame, Keypoints
+from .sources import open_source
+from .timing import StageStats, Timed, produce_in_background
+
+FloatArray = NDArray[np.float64]
+log = logging.getLogger(__name__)
+
+KEYPOINT_SUFFIX = ".npz"
+TRUNCATED_SHARE = 0.98  # fewer decoded frames than this share of the container's count: truncated
+
+
+@dataclass(frozen=True, slots=True)
+class CaptureOptions:
+    """Everything a capture run is told; paths are validated before any frame is read."""
+
+    exports: tuple[Path, ...] = ()
+    stream: str | None = None  # "HOST:PORT"
+    stream_format: str = "own"
+    height: float = DEFAULT_HEIGHT
+    mass: float = DEFAULT_MASS
+    fov_deg: float | None = None
+    intrinsics: Path | None = None  # JSON: {"fx", "fy", "cx", "cy"} (image size from the input)
+    floor: str | Path = "auto"  # "auto" (estimate, else assume), "unknown", or a JSON/NPY 4x4 T_world_camera
+    preview: Path | None = None
+    plots: Path | None = None
+    report: Path | None = None
+    live: bool = False  # pace a file at its frame rate and drop late frames, like a camera
+    calibration_frames: int = 30
+
+
+@dataclass
+class CaptureResult:
+    """What a run produced: the report (also written as JSON when asked) and the files."""
+
+    report: dict[str, object]
+    written: list[Path] = field(default_factory=list)
+
+
+@dataclass
+class _Track:
+    """Per-frame data kept for the clip and the report (a few hundred bytes a frame)."""
+
+    times: list[float] = field(default_factory=list)
+    q_kin: list[FloatArray] = field(default_factory=list)
+    q_phys: list[FloatArray] = field(default_factory=list)
+    probabilities: list[FloatArray] = field(default_factory=list)
+    contacts: list[NDArray[np.bool_]] = field(default_factory=list)
+    forces: list[FloatArray] = field(default_factory=list)
+    latencies: list[float] = field(default_factory=list)
+    no_person: int = 0
+    dropped: int = 0
+
+
+def check_outputs(options: CaptureOptions) -> None:
+    """Refuse unusable output paths before any work is done."""
+    for path in options.exports:
+        exporters.check_writable(path)
+    for path, suffixes in ((options.preview, (".mp4",)), (options.plots, (".png",)), (options.report, (".json",))):
+        if path is None:
+            continue
+        if path.suffix.lower() not in suffixes:
+            raise ConfigError(f"{path}: expected a {' or '.join(suffixes)} file")
+        if not path.parent.is_dir():
+            raise ConfigError(f"cannot write {path}: folder {path.parent} does not exist")
+    if not (options.exports or options.stream or options.preview or options.plots or options.report):
+        raise ConfigError("nothing to do: give --export, --stream, --preview, --plots or --report")
+
+
+def _load_intrinsics(options: CaptureOptions, size: tuple[int, int], recorded: Intrinsics | None) -> tuple[Intrinsics, str]:
+    width, height = size
+    if options.intrinsics is not None:
+        try:
+            values = json.loads(options.intrinsics.read_text())
+            return Intrinsics(float(values["fx"]), float(values["fy"]), float(values["cx"]), float(values["cy"]),
+                              width, height), f"given ({options.intrinsics})"
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise ConfigError(f"{options.intrinsics}: expected JSON with fx, fy, cx, cy ({exc})") from exc
+    if options.fov_deg is not None:
+        return Intrinsics.from_fov(width, height, options.fov_deg), f"from a {options.fov_deg:g} degree field of view"
+    if recorded is not None:
+        return recorded, "recorded with the keypoints"
+    return Intrinsics.default(width, height), "default (focal length = the longer image side)"
+
+
+def _floor_spec(floor: str | Path) -> str | FloatArray:
+    if isinstance(floor, str) and floor in ("auto", "estimate"):
+        return "estimate"
+    if isinstance(floor, str) and floor == "unknown":
+        return "unknown"
+    path = Path(floor)
+    try:
+        T = np.load(path) if path.suffix == ".npy" else np.array(json.loads(path.read_text()), dtype=np.float64)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"floor file {path}: expected a 4x4 T_world_camera as JSON or .npy ({exc})") from exc
+    if T.shape != (4, 4):
+        raise ConfigError(f"floor file {path}: expected a 4x4 T_world_camera, got shape {T.shape}")
+    return T
+
+
+def _paced(frames: Iterator[Frame], fps: float, track: _Track) -> Iterator[tuple[Frame, float]]:
+    """Frames at their timestamps on the wall clock, as a camera delivers them: a frame whose
+    successor is already due when it is asked for is dropped and counted."""
+    start = time.perf_counter()
+    interval = 1.0 / fps
+    for frame in frames:
+        due = start + frame.t
+        now = time.perf_counter()
+        if now > due + interval:
+            track.dropped += 1
+            continue
+        if now < due:
+            time.sleep(due - now)  # the source thread waits, never the processing thread
+        yield frame, max(due, now)
+
+
+def _arrivals(frames: Iterator[Frame]) -> Iterator[tuple[Frame, float]]:
+    for frame in frames:
+        yield frame, time.perf_counter()
+
+
+class _Inputs:
+    """The run's input: keypoints per frame (and the frame image when there is one)."""
+
+    def __init__(self, spec: str, options: CaptureOptions, track: _Track) -> None:
+        self.detector: MediaPipePose | None = None
+        self.source = None
+        if spec.endswith(KEYPOINT_SUFFIX):
+            recording = keypoint_file.load(Path(spec))
+            self.fps, self.size, self.frame_count = recording.fps, recording.image_size, recording.n_frames
+            self.recorded_intrinsics = recording.intrinsics
+            self.description = {"kind": "keypoint file", "path": spec, "keypoint_set": recording.convention}
+            self._items: Iterator[tuple[Frame | None, Keypoints, float]] = (
+                (None, k, time.perf_counter()) for k in recording
+            )
+            return
+        self.source = open_source(spec)
+        self.fps, self.size, self.frame_count = self.source.fps, self.source.size, self.source.frame_count
+        self.recorded_intrinsics = None
+        self.description = {"kind": "webcam" if spec.startswith("webcam:") else "video or images", "path": spec}
+        self.detector = MediaPipePose()
+        self.detect = Timed("detect", self.detector.process)
+        frames = iter(self.source)
+        timed = _paced(frames, self.fps, track) if options.live and not spec.startswith("webcam:") else _arrivals(frames)
+        self._items = (
+            (frame, keypoints, arrival)
+            for (frame, arrival), keypoints in produce_in_background(timed, lambda item: self.detect(item[0]))
+        )
+
+    def __iter__(self) -> Iterator[tuple[Frame | None, Keypoints, float]]:
+        return self._items
+
+    def close(self) -> None:
+        if self.detector is not None:
+            self.detector.close()
+        if self.source is not None:
+            self.source.close()
+
+
+def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | None], None] | None = None
+            ) -> CaptureResult:
+    """Run the whole pipeline over ``spec`` (a video, an image folder, ``webcam:N`` or a
+    recorded keypoint file) and write what ``options`` asks for."""
+    check_outputs(options)
+    track = _Track()
+    inputs = _Inputs(spec, options, track)
+    preview: PreviewWriter | None = None
+    streamer = None
+    started = time.perf_counter()
+    try:
+        items = iter(inputs)
+        warmup = _first_frames(items, options.calibration_frames, track)
+        intrinsics, camera_source = _load_intrinsics(options, inputs.size, inputs.recorded_intrinsics)
+        calibration = calibrate([k for _, k, _ in warmup if has_person(k)], intrinsics, inputs.fps,
+                                options.height, _floor_spec(options.floor), mass=options.mass)
+        character = calibration.character
+        fitter = Timed("fit", KinematicFitter(character, intrinsics, calibration.T_world_camera, inputs.fps).process)
+        contacts = Timed("contacts", ContactDetector().process)
+        physics_stage = PhysicsOptimiser(character, inputs.fps)
+        physics = Timed("physics", physics_stage.process)
+        if options.stream is not None:
+            streamer = _open_streamer(options, character.skeleton)
+        painter = SkeletonPainter(character)
+        if options.preview is not None:
+            preview = PreviewWriter(options.preview, inputs.fps, inputs.size)
+        T_camera_world = invert_transform(calibration.T_world_camera)
+        stream_stats = StageStats("stream")
+        for frame, keypoints, arrival in _chain(warmup, items):
+            if not has_person(keypoints):
+                track.no_person += 1
+            kinematic = fitter(keypoints)
+            state = contacts(to_keypoint_set(keypoints, MEDIAPIPE_33))
+            pose = physics(kinematic, state)
+            if streamer is not None:
+                sent = time.perf_counter()
+                streamer.send(pose.t, len(track.times), pose.q[:3], _quaternions(character, pose.q),
+                              pose.contacts, pose.contact_forces)
+                stream_stats.add(time.perf_counter() - sent)
+            track.latencies.append(time.perf_counter() - arrival)
+            _keep(track, kinematic.q, pose, state.probabilities)
+            if preview is not None:
+                _preview_frame(preview, painter, character, intrinsics, T_camera_world, frame, kinematic.q, pose)
+            if on_frame is not None:
+                on_frame(len(track.times), inputs.frame_count)
+        _check_complete(spec, inputs, track)
+        wall = time.perf_counter() - started
+        clip = character.clip(np.array(track.times), np.array(track.q_phys), np.array(track.contacts))
+        written: list[Path] = []
+        for path in options.exports:
+            written += exporters.save(clip, path)
+        if preview is not None:
+            preview.close()
+            written.append(options.preview)
+            preview = None
+        if options.plots is not None:
+            plot_contacts_and_forces(options.plots, clip.times, np.array(track.probabilities),
+                                     np.array(track.contacts), np.array(track.forces), character.mass * 9.81)
+            written.append(options.plots)
+        stages = [s for s in (getattr(inputs, "detect", None), fitter, contacts, physics) if s is not None]
+        report = _report(inputs, options, calibration, camera_source, track, stages, stream_stats,
+                         physics_stage, character, wall)
+        if options.report is not None:
+            write_atomic(options.report, json.dumps(report, indent=2).encode())
+            written.append(options.report)
+        return CaptureResult(report, written)
+    finally:
+        if preview is not None:
+            preview.abort()
+        if streamer is not None:
+            streamer.close()
+        inputs.close()
+
+
+def _first_frames(items: Iterator[tuple[Frame | None, Keypoints, float]], count: int, track: _Track
+                  ) -> list[tuple[Frame | None, Keypoints, float]]:
+    """Frames up to the ``count``-th with a person (calibration needs them); the run fails
+    when the whole input has nobody in it."""
+    warmup, seen = [], 0
+    for item in items:
+        warmup.append(item)
+        seen += has_person(item[1])
+        if seen >= count:
+            break
+    if not warmup:
+        raise FormatError("the input has no frames")
+    if seen == 0:
+        raise FormatError(f"no person found in any of the {len(warmup)} frames: nothing to capture")
+    return warmup
+
+
+def _chain(first: list, rest: Iterator) -> Iterator:
+    yield from first
+    yield from rest
+
+
+def _check_complete(spec: str, inputs: _Inputs, track: _Track) -> None:
+    expected = inputs.frame_count
+    got = len(track.times) + track.dropped
+    if inputs.description["kind"] == "video or images" and expected and got < TRUNCATED_SHARE * expected:
+        raise FormatError(f"{spec}: decoded {got} of the {expected} frames its container declares: "
+                          "the file is truncated or damaged; nothing was written")
+
+
+def _keep(track: _Track, q_kin: FloatArray, pose, probabilities: FloatArray) -> None:
+    track.times.append(pose.t)
+    track.q_kin.append(q_kin)
+    track.q_phys.append(pose.q)
+    track.probabilities.append(probabilities)
+    track.contacts.append(pose.contacts)
+    track.forces.append(pose.contact_forces)
+
+
+def _quaternions(character, q: FloatArray) -> FloatArray:
+    from .geometry import matrix_to_quat
+
+    return matrix_to_quat(character.local_rotations(q)[0])
+
+
+def _open_streamer(options: CaptureOptions, skeleton):
+    from .stream.transport import Streamer
+
+    host, _, port = options.stream.rpartition(":")
+    if not host or not port.isdigit():
+        raise ConfigError(f"--stream must be HOST:PORT, got {options.stream!r}")
+    return Streamer(skeleton, host, int(port), fmt=options.stream_format).__enter__()
+
+
+def _preview_frame(preview: PreviewWriter, painter: SkeletonPainter, character, intrinsics: Intrinsics,
+                   T_camera_world: FloatArray, frame: Frame | None, q_kin: FloatArray, pose) -> None:
+    def pixels(q: FloatArray) -> tuple[FloatArray, FloatArray]:
+        world = character.point_positions(q)
+        camera = world @ T_camera_world[:3, :3].T + T_camera_world[:3, 3]
+        return intrinsics.project(camera), world
+
+    kinematic_px, _ = pixels(q_kin)
+    physics_px, world = pixels(pose.q)
+    image = frame.image if frame is not None else np.zeros((intrinsics.height, intrinsics.width, 3), np.uint8)
+    preview.write(image, painter, kinematic_px, physics_px, world, pose.contacts)
+
+
+def plausibility(character, qs: FloatArray, contacts: NDArray[np.bool_], fps: float) -> dict[str, float]:
+    """The metrics that need no ground truth, for a pose sequence (F, 43)."""
+    feet = np.array([character.contact_points(q) for q in qs])  # (F, 4, 3)
+    points = np.array([character.point_positions(q) for q in qs])
+    return {
+        "pnp": non_penetration(feet[..., 2].min(axis=1)),
+        "foot_skating_m_per_s": foot_skating(feet, contacts, fps),
+        "jitter_m": jitter(points),
+    }
+
+
+def _report(inputs: _Inputs, options: CaptureOptions, calibration: Calibration, camera_source: str, track: _Track,
+            stages: list[Timed], stream_stats: StageStats, physics_stage: PhysicsOptimiser, character,
+            wall: float) -> dict[str, object]:
+    n = len(track.times)
+    contacts = np.array(track.contacts)
+    k = calibration.intrinsics
+    stats = [s.stats for s in stages] + ([stream_stats] if stream_stats.samples else [])
+    latencies = np.array(track.latencies) * 1e3
+    return {
+        "input": {**inputs.description, "frames": n, "fps": inputs.fps, "image_size": list(inputs.size),
+                  "frames_without_person": track.no_person, "frames_dropped_late": track.dropped},
+        "subject": {"height_m": character.dims.height, "mass_kg": character.mass},
+        "camera": {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "source": camera_source},
+        "floor": {"method": calibration.floor.method, "estimated": calibration.floor.method.startswith("estimated"),
+                  "description": calibration.floor.describe(),
+                  "T_world_camera": calibration.T_world_camera.tolist()},
+        "stages_ms": {s.name: s.summary() for s in stats},
+        "fps": n / wall if wall > 0 else 0.0,
+        "latency_ms": {"median": float(np.median(latencies)), "p95": float(np.percentile(latencies, 95))},
+        "physics": physics_stage.report.as_dict(),
+        "plausibility": {
+            "stage1": plausibility(character, np.array(track.q_kin), contacts, inputs.fps),
+            "final": plausibility(character, np.array(track.q_phys), contacts, inputs.fps),
+        },
+        "contact_share": dict(zip(CONTACT_NAMES, contacts.mean(axis=0).tolist())),
+    }
