@@ -60,3 +60,29 @@ def character(
     typer.echo(char.summary())
     if urdf is not None:
         typer.echo(f"wrote {urdf}")
+
+
+@app.command()
+def retarget(
+    sources: Annotated[list[Path], typer.Argument(help="Clips to retarget: BVH, USD, glTF or our JSON.")],
+    rig: Annotated[Path, typer.Option(help="Target rig: BVH, USD, glTF, or a .toml/.json rig description.")],
+    out: Annotated[Path, typer.Option(help="Folder for the retargeted clips.")],
+    format: Annotated[str, typer.Option(help="Output format: usd, bvh, json or gltf.")] = "bvh",
+    map: Annotated[str | None, typer.Option(help="Joint map for the rig: a preset name or a map file.")] = None,
+    jobs: Annotated[int, typer.Option("-j", "--jobs", min=1, help="Parallel processes.")] = 1,
+    rig_up: Annotated[str, typer.Option(help="Up axis of a BVH rig: y or z.")] = "y",
+    rig_units: Annotated[float, typer.Option(help="Metres per unit of a BVH rig.")] = 0.01,
+    src_up: Annotated[str, typer.Option(help="Up axis of BVH sources: y, z or auto (from the body).")] = "auto",
+    src_units: Annotated[float, typer.Option(help="Metres per unit of BVH sources.")] = 0.01,
+) -> None:
+    """Retarget recorded clips onto a rig, in parallel, and write them to OUT."""
+    from retarget.batch import Options, retarget_with_progress, summary
+
+    try:
+        options = Options(rig, out, format, map, None, rig_up, rig_units, src_up, src_units)
+        results = retarget_with_progress(sources, options, jobs=jobs)
+    except PhyscapError as error:
+        raise fail(error) from error
+    typer.echo(summary(results))
+    if any(r.error is not None for r in results):
+        raise typer.Exit(code=1)

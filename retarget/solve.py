@@ -80,31 +80,20 @@ def _matrix_from_quat(q: FloatArray) -> FloatArray:
 
 
 def _quat_from_matrix(R: FloatArray) -> FloatArray:
-    """Rotation matrices (..., 3, 3) to quat_xyzw (..., 4) with w >= 0 (Shepperd's method:
-    each branch divides by the largest of the four squared components)."""
-    m = R
-    trace = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
-    diag = np.stack([m[..., 0, 0], m[..., 1, 1], m[..., 2, 2], trace], axis=-1)
-    branch = np.argmax(diag, axis=-1)
-    q = np.zeros(R.shape[:-2] + (4,))
-    for k in range(4):
-        sel = branch == k
-        if not np.any(sel):
-            continue
-        r = m[sel]
-        if k == 3:
-            w = np.sqrt(1.0 + r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]) * 2.0
-            q[sel] = np.stack([(r[:, 2, 1] - r[:, 1, 2]) / w, (r[:, 0, 2] - r[:, 2, 0]) / w,
-                               (r[:, 1, 0] - r[:, 0, 1]) / w, 0.25 * w], axis=-1)
-        else:
-            i, j, l = k, (k + 1) % 3, (k + 2) % 3
-            d = np.sqrt(1.0 + r[:, i, i] - r[:, j, j] - r[:, l, l]) * 2.0
-            part = np.zeros((r.shape[0], 4))
-            part[:, i] = 0.25 * d
-            part[:, j] = (r[:, j, i] + r[:, i, j]) / d
-            part[:, l] = (r[:, l, i] + r[:, i, l]) / d
-            part[:, 3] = (r[:, l, j] - r[:, j, l]) / d
-            q[sel] = part
+    """Rotation matrices (..., 3, 3) to quat_xyzw (..., 4) with w >= 0. Shepperd's method
+    without branches: all four candidates are formed, each divided by its own largest
+    component, and the best conditioned one is kept."""
+    m00, m01, m02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
+    m10, m11, m12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
+    m20, m21, m22 = R[..., 2, 0], R[..., 2, 1], R[..., 2, 2]
+    candidates = np.stack([
+        np.stack([1.0 + m00 - m11 - m22, m01 + m10, m02 + m20, m21 - m12], axis=-1),
+        np.stack([m01 + m10, 1.0 - m00 + m11 - m22, m12 + m21, m02 - m20], axis=-1),
+        np.stack([m02 + m20, m12 + m21, 1.0 - m00 - m11 + m22, m10 - m01], axis=-1),
+        np.stack([m21 - m12, m02 - m20, m10 - m01, 1.0 + m00 + m11 + m22], axis=-1),
+    ], axis=-2)  # row k is 4 q_k times q, with q_k the largest component in branch k
+    best = np.argmax(np.stack([m00, m11, m22, m00 + m11 + m22], axis=-1), axis=-1)
+    q = np.take_along_axis(candidates, best[..., None, None], axis=-2)[..., 0, :]
     q /= _norm(q)[..., None]
     return np.where(q[..., 3:] < 0.0, -q, q)
 
@@ -440,8 +429,9 @@ class Retargeter:
         if self.plant_feet and contacts is not None:
             free = self.target.points(G, P)
             targets = planter.targets(free, contacts)
-            mapped_R, shift = self._fit_legs(mapped_R, G, P, free, targets)
-            G, P = self._pose(mapped_R, pelvis + shift)
+            if not np.array_equal(targets, free):  # feet already where they should be: no IK
+                mapped_R, shift = self._fit_legs(mapped_R, G, P, free, targets)
+                G, P = self._pose(mapped_R, pelvis + shift)
         local = G.copy()
         local[:, 1:] = np.swapaxes(G[:, self._target_parents], -1, -2) @ G[:, 1:]
         return P[:, 0], _quat_from_matrix(local)
