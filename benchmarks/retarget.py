@@ -33,9 +33,22 @@ from retarget.rig import description_from_rig, load_rig, rig_from_character, rig
 from retarget.solve import Retargeter, floor_height
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap"
-FEET_CLIPS = ("cmu/02_01", "cmu/02_03", "cmu/02_04", "cmu/03_01", "cmu/05_03", "cmu/09_01", "cmu/16_11",
-              "cmu/16_17", "cmu/49_04", "cmu/127_04", "cmu/135_04", "other/fair1_jumping",
-              "other/cmu_3dsmax_jumping_jacks_30fps", "other/rokoko_jesse_dance")
+FEET_CLIPS = (
+    "cmu/02_01",
+    "cmu/02_03",
+    "cmu/02_04",
+    "cmu/03_01",
+    "cmu/05_03",
+    "cmu/09_01",
+    "cmu/16_11",
+    "cmu/16_17",
+    "cmu/49_04",
+    "cmu/127_04",
+    "cmu/135_04",
+    "other/fair1_jumping",
+    "other/cmu_3dsmax_jumping_jacks_30fps",
+    "other/rokoko_jesse_dance",
+)
 RIG_VARIANTS = (("t", "y", 0.0), ("a", "x", 90.0), ("down", "world", -90.0))
 
 
@@ -56,16 +69,20 @@ def identity(frames: int) -> None:
     out = retargeter.retarget(physics, floor=0.0)
     rotation_error = np.abs(np.sum(out.rotations * physics.rotations, axis=-1)) - 1.0
     position_error = np.abs(out.world_positions() - physics.world_positions()).max()
-    print(f"identity ({len(qs)} frames of CMU 02_01 fitted to the character): max joint position error "
-          f"{position_error:.2e} m, max |1-|<q_in,q_out>|| {np.abs(rotation_error).max():.2e}  [target <= 1e-6]")
+    print(
+        f"identity ({len(qs)} frames of CMU 02_01 fitted to the character): max joint position error "
+        f"{position_error:.2e} m, max |1-|<q_in,q_out>|| {np.abs(rotation_error).max():.2e}  [target <= 1e-6]"
+    )
 
 
 def round_trips() -> None:
     clip = cmu("cmu/02_01")
     source = rig_from_skeleton(clip.skeleton, name="cmu_02")
     source_map = suggest_mapping(source)
-    print("round trip CMU 02_01 -> preset rig -> CMU, bone direction error (deg), all bones x frames "
-          "[target: median <= 2]")
+    print(
+        "round trip CMU 02_01 -> preset rig -> CMU, bone direction error (deg), all bones x frames "
+        "[target: median <= 2]"
+    )
     for name in PRESETS:
         for pose, axes, yaw in RIG_VARIANTS:
             rig = reference_rig(name, pose=pose, axes=axes, scale=1.1, yaw_deg=yaw)
@@ -75,17 +92,24 @@ def round_trips() -> None:
             row = []
             for plant in (True, False):
                 back = Retargeter(source, source_map, rig, preset(name), plant_feet=plant)
-                _, after = metrics.bone_directions(there.source, back.retarget(out, floor=0.0).world_positions())
+                _, after = metrics.bone_directions(
+                    there.source, back.retarget(out, floor=0.0).world_positions()
+                )
                 row.append(metrics.angles_deg(before, after))
             worst = links[int(np.argmax(np.median(row[0], axis=0)))]
-            print(f"  {name:10s} {pose:4s} axes={axes:5s}: median {np.median(row[0]):.3f}, p90 "
-                  f"{np.percentile(row[0], 90):.2f}, worst bone {worst} {np.median(row[0], axis=0).max():.2f}"
-                  f" | feet free on the way back: median {np.median(row[1]):.3f}, p90 {np.percentile(row[1], 90):.2f}")
+            print(
+                f"  {name:10s} {pose:4s} axes={axes:5s}: median {np.median(row[0]):.3f}, p90 "
+                f"{np.percentile(row[0], 90):.2f}, worst bone {worst} {np.median(row[0], axis=0).max():.2f}"
+                f" | feet free on the way back: median {np.median(row[1]):.3f},"
+                f" p90 {np.percentile(row[1], 90):.2f}"
+            )
 
 
 def feet(targets: dict[str, tuple]) -> None:
-    print("feet on real clips (skating m/s while in contact; PNP share of frames without a foot below the "
-          "floor) [targets: skating ratio <= 1.2, PNP target >= source]")
+    print(
+        "feet on real clips (skating m/s while in contact; PNP share of frames without a foot below the "
+        "floor) [targets: skating ratio <= 1.2, PNP target >= source]"
+    )
     for label, (rig, joint_map) in targets.items():
         ratios, pnp_ok, rows = [], 0, []
         for name in FEET_CLIPS:
@@ -97,15 +121,21 @@ def feet(targets: dict[str, tuple]) -> None:
             world_p, world_R = out.world_transforms()
             target_points = retargeter.target.points(world_R, world_p)
             # Source in units of its legs, target too: skating is compared per leg length.
-            s_skate = metrics.foot_skating(source_points, out.contacts, clip.fps) / retargeter.source.leg_length
-            t_skate = metrics.foot_skating(target_points, out.contacts, clip.fps) / retargeter.target.leg_length
+            s_skate = (
+                metrics.foot_skating(source_points, out.contacts, clip.fps) / retargeter.source.leg_length
+            )
+            t_skate = (
+                metrics.foot_skating(target_points, out.contacts, clip.fps) / retargeter.target.leg_length
+            )
             s_pnp = metrics.non_penetration(source_points, floor_height(source_points))
             t_pnp = metrics.non_penetration(target_points)
             ratios.append(t_skate / s_skate if s_skate > 0 else 0.0)
             pnp_ok += t_pnp >= s_pnp
             rows.append(f"{Path(name).name}:{t_skate / max(s_skate, 1e-12):.2f}/{s_pnp:.3f}->{t_pnp:.3f}")
-        print(f"  {label}: {len(FEET_CLIPS)} clips, skating ratio median {np.median(ratios):.3f} max "
-              f"{np.max(ratios):.3f}; PNP no lower than the source in {pnp_ok}/{len(FEET_CLIPS)}")
+        print(
+            f"  {label}: {len(FEET_CLIPS)} clips, skating ratio median {np.median(ratios):.3f} max "
+            f"{np.max(ratios):.3f}; PNP no lower than the source in {pnp_ok}/{len(FEET_CLIPS)}"
+        )
         print("    " + "  ".join(rows))
 
 
@@ -123,8 +153,10 @@ def throughput(rig_path: Path) -> None:
             retargeter.retarget(clip)
             runs.append(time.perf_counter() - start)
         rates.append(clip.n_frames / np.median(runs) / clip.fps)
-    print(f"solve throughput onto mixamo (one core, per clip): median {np.median(rates):.0f}x real time, "
-          f"min {np.min(rates):.0f}x  [target >= 100x]")
+    print(
+        f"solve throughput onto mixamo (one core, per clip): median {np.median(rates):.0f}x real time, "
+        f"min {np.min(rates):.0f}x  [target >= 100x]"
+    )
     live = Retargeter(reference_rig("ue5", pose="a", axes="x"), preset("ue5"), fps=30.0)
     char = Character()
     frame = char.clip(np.zeros(1), char.neutral_q()[None])
@@ -134,8 +166,10 @@ def throughput(rig_path: Path) -> None:
         start = time.perf_counter()
         live.process_frame(frame.root_positions[0], frame.rotations[0], contacts ^ (k % 30 < 15))
         times.append(time.perf_counter() - start)
-    print(f"process_frame physics -> ue5 (live): median {1e6 * np.median(times[100:]):.0f} us, p99 "
-          f"{1e6 * np.percentile(times[100:], 99):.0f} us  [target well under 1000 us]")
+    print(
+        f"process_frame physics -> ue5 (live): median {1e6 * np.median(times[100:]):.0f} us, p99 "
+        f"{1e6 * np.percentile(times[100:], 99):.0f} us  [target well under 1000 us]"
+    )
     sources = [DATA / "cmu" / f"16_{k:02d}.bvh" for k in range(11, 35)]
     with tempfile.TemporaryDirectory() as out:
         options = Options(rig_path, Path(out), "bvh", "mixamo", source_metres_per_unit=CMU_METRES_PER_UNIT)
@@ -148,9 +182,11 @@ def throughput(rig_path: Path) -> None:
             failed = [r for r in results if r.error]
             if failed:
                 print(f"  {len(failed)} failed: {failed[0].error}")
-    print(f"batch of {len(sources)} CMU clips ({frames} frames at 120 fps, read + solve, output discarded): "
-          f"-j1 {walls[1]:.2f} s ({frames / walls[1] / 120:.0f}x real time), -j2 {walls[2]:.2f} s; "
-          f"speed-up {walls[1] / walls[2]:.2f}x [target close to 2x; this machine's 2 cores are shared]")
+    print(
+        f"batch of {len(sources)} CMU clips ({frames} frames at 120 fps, read + solve, output discarded): "
+        f"-j1 {walls[1]:.2f} s ({frames / walls[1] / 120:.0f}x real time), -j2 {walls[2]:.2f} s; "
+        f"speed-up {walls[1] / walls[2]:.2f}x [target close to 2x; this machine's 2 cores are shared]"
+    )
 
 
 def discard(clip: Clip, path: Path) -> None:
@@ -168,13 +204,15 @@ def main() -> None:
         rig_path.write_text(json.dumps(description_from_rig(reference_rig("mixamo"))))
         fair1 = load_rig(DATA / "other" / "fair1_dab.bvh", up="z", metres_per_unit=0.04)
         rokoko = load_rig(DATA / "other" / "rokoko_jesse_dance.bvh", up="y", metres_per_unit=0.01)
-        feet({
-            "mixamo T-pose (y axes)": (reference_rig("mixamo"), preset("mixamo")),
-            "ue5 A-pose (x axes)": (reference_rig("ue5", pose="a", axes="x"), preset("ue5")),
-            "smpl arms down": (reference_rig("smpl", pose="down", axes="world"), preset("smpl")),
-            "AnimatedDrawings fair1 (real)": (fair1, suggest_mapping(fair1)),
-            "Rokoko (real)": (rokoko, suggest_mapping(rokoko)),
-        })
+        feet(
+            {
+                "mixamo T-pose (y axes)": (reference_rig("mixamo"), preset("mixamo")),
+                "ue5 A-pose (x axes)": (reference_rig("ue5", pose="a", axes="x"), preset("ue5")),
+                "smpl arms down": (reference_rig("smpl", pose="down", axes="world"), preset("smpl")),
+                "AnimatedDrawings fair1 (real)": (fair1, suggest_mapping(fair1)),
+                "Rokoko (real)": (rokoko, suggest_mapping(rokoko)),
+            }
+        )
         throughput(rig_path)
     sys.stdout.flush()
 

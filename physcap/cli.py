@@ -65,14 +65,14 @@ def character(
 @app.command()
 def retarget(
     sources: Annotated[list[Path], typer.Argument(help="Clips to retarget: BVH, USD, glTF or our JSON.")],
-    rig: Annotated[Path, typer.Option(help="Target rig: BVH, USD, glTF, or a .toml/.json rig description.")],
+    rig: Annotated[Path, typer.Option(help="Target rig: BVH, USD, glTF or a .toml/.json description.")],
     out: Annotated[Path, typer.Option(help="Folder for the retargeted clips.")],
     format: Annotated[str, typer.Option(help="Output format: usd, bvh, json or gltf.")] = "bvh",
-    map: Annotated[str | None, typer.Option(help="Joint map for the rig: a preset name or a map file.")] = None,
+    map: Annotated[str | None, typer.Option(help="Joint map: a preset name or a map file.")] = None,
     jobs: Annotated[int, typer.Option("-j", "--jobs", min=1, help="Parallel processes.")] = 1,
     rig_up: Annotated[str, typer.Option(help="Up axis of a BVH rig: y or z.")] = "y",
     rig_units: Annotated[float, typer.Option(help="Metres per unit of a BVH rig.")] = 0.01,
-    src_up: Annotated[str, typer.Option(help="Up axis of BVH sources: y, z or auto (from the body).")] = "auto",
+    src_up: Annotated[str, typer.Option(help="Up axis of BVH sources: y, z or auto (the body's).")] = "auto",
     src_units: Annotated[float, typer.Option(help="Metres per unit of BVH sources.")] = 0.01,
 ) -> None:
     """Retarget recorded clips onto a rig, in parallel, and write them to OUT."""

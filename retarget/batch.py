@@ -68,8 +68,11 @@ def _looks_z_up(clip: Clip) -> bool:
     rig = rig_from_skeleton(clip.skeleton)
     joint_map = suggest_mapping(rig)
     positions = clip.world_positions()
-    spine = np.median(positions[:, rig.names.index(joint_map.joints["head"])]
-                      - positions[:, rig.names.index(joint_map.joints["pelvis"])], axis=0)
+    spine = np.median(
+        positions[:, rig.names.index(joint_map.joints["head"])]
+        - positions[:, rig.names.index(joint_map.joints["pelvis"])],
+        axis=0,
+    )
     return abs(spine[1]) > abs(spine[2])
 
 
@@ -84,15 +87,20 @@ def read_clip(path: Path, *, up: str = "auto", metres_per_unit: float = 0.01) ->
             text = path.read_text()
         except OSError as exc:
             raise FormatError(f"cannot read {path}: {exc.strerror}") from exc
-        clip = bvh.loads(text, metres_per_unit=metres_per_unit, up="y" if up == "auto" else up)
-        if up == "auto" and _looks_z_up(clip):
-            clip = bvh.loads(text, metres_per_unit=metres_per_unit, up="z")
+        try:
+            clip = bvh.loads(text, metres_per_unit=metres_per_unit, up="y" if up == "auto" else up)
+            if up == "auto" and _looks_z_up(clip):
+                clip = bvh.loads(text, metres_per_unit=metres_per_unit, up="z")
+        except FormatError as exc:
+            raise FormatError(f"{path}: {exc}") from exc
         return clip
     import exporters
 
     load = getattr(exporters, "load", None)
     if load is None:
-        raise FormatError(f"{path}: reading {path.suffix} clips needs exporters.load, which is not available yet")
+        raise FormatError(
+            f"{path}: reading {path.suffix} clips needs exporters.load, which is not available yet"
+        )
     return load(path)
 
 
@@ -129,11 +137,15 @@ def retarget_file(source: Path, options: Options, write: Writer = save_clip) -> 
     start = time.perf_counter()
     frames, fps = 0, 0.0
     try:
-        target, target_map = _target(options.rig, options.rig_map, options.rig_up, options.rig_metres_per_unit)
+        target, target_map = _target(
+            options.rig, options.rig_map, options.rig_up, options.rig_metres_per_unit
+        )
         clip = read_clip(source, up=options.source_up, metres_per_unit=options.source_metres_per_unit)
         frames, fps = clip.n_frames, clip.fps
         rig = rig_from_skeleton(clip.skeleton, name=Path(source).stem)
-        retargeter = Retargeter(target, target_map, rig, _source_map(rig, options.source_map), fps=fps or 30.0)
+        retargeter = Retargeter(
+            target, target_map, rig, _source_map(rig, options.source_map), fps=fps or 30.0
+        )
         result = retargeter.retarget(clip)
         output = Path(options.out_dir) / (Path(source).stem + SUFFIXES[options.format])
         write(result, output)
@@ -143,7 +155,11 @@ def retarget_file(source: Path, options: Options, write: Writer = save_clip) -> 
 
 
 def retarget_files(
-    sources: Sequence[Path], options: Options, *, jobs: int = 1, write: Writer = save_clip,
+    sources: Sequence[Path],
+    options: Options,
+    *,
+    jobs: int = 1,
+    write: Writer = save_clip,
     on_result: Callable[[Result], None] | None = None,
 ) -> list[Result]:
     """Retarget every source, ``jobs`` processes at a time (1: in this process); results in
@@ -163,7 +179,9 @@ def retarget_files(
         try:
             results[k] = outcome()
         except Exception as error:  # noqa: BLE001
-            results[k] = Result(Path(sources[k]), None, 0, 0.0, 0.0, f"internal error: {type(error).__name__}: {error}")
+            results[k] = Result(
+                Path(sources[k]), None, 0, 0.0, 0.0, f"internal error: {type(error).__name__}: {error}"
+            )
         if on_result:
             on_result(results[k])
 
@@ -182,8 +200,13 @@ def retarget_with_progress(sources: Sequence[Path], options: Options, *, jobs: i
     """``retarget_files`` with a rich progress bar on the terminal (for the CLI)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    columns = (TextColumn("retarget"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-               TextColumn("{task.fields[last]}"))
+    columns = (
+        TextColumn("retarget"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[last]}"),
+    )
     with Progress(*columns, transient=False) as progress:
         task = progress.add_task("retarget", total=len(sources), last="")
 

@@ -27,21 +27,49 @@ from physcap.errors import RetargetError
 from .rig import Rig
 
 LINKS: tuple[str, ...] = (
-    "pelvis", "abdomen", "thorax", "head",
-    "l_clavicle", "l_upper_arm", "l_forearm", "l_hand",
-    "r_clavicle", "r_upper_arm", "r_forearm", "r_hand",
-    "l_thigh", "l_shank", "l_foot", "l_toes",
-    "r_thigh", "r_shank", "r_foot", "r_toes",
+    "pelvis",
+    "abdomen",
+    "thorax",
+    "head",
+    "l_clavicle",
+    "l_upper_arm",
+    "l_forearm",
+    "l_hand",
+    "r_clavicle",
+    "r_upper_arm",
+    "r_forearm",
+    "r_hand",
+    "l_thigh",
+    "l_shank",
+    "l_foot",
+    "l_toes",
+    "r_thigh",
+    "r_shank",
+    "r_foot",
+    "r_toes",
 )
 OPTIONAL: frozenset[str] = frozenset({"thorax", "l_clavicle", "r_clavicle", "l_toes", "r_toes"})
 REQUIRED: tuple[str, ...] = tuple(link for link in LINKS if link not in OPTIONAL)
 # The link whose joint ends each link's bone (its direction at rest); None: a leaf.
 NEXT_LINK: dict[str, str | None] = {
-    "pelvis": "abdomen", "abdomen": "thorax", "thorax": "head", "head": None,
-    **{f"{s}_{a}": b for s in "lr" for a, b in (
-        ("clavicle", f"{s}_upper_arm"), ("upper_arm", f"{s}_forearm"), ("forearm", f"{s}_hand"),
-        ("hand", None), ("thigh", f"{s}_shank"), ("shank", f"{s}_foot"), ("foot", f"{s}_toes"), ("toes", None),
-    )},
+    "pelvis": "abdomen",
+    "abdomen": "thorax",
+    "thorax": "head",
+    "head": None,
+    **{
+        f"{s}_{a}": b
+        for s in "lr"
+        for a, b in (
+            ("clavicle", f"{s}_upper_arm"),
+            ("upper_arm", f"{s}_forearm"),
+            ("forearm", f"{s}_hand"),
+            ("hand", None),
+            ("thigh", f"{s}_shank"),
+            ("shank", f"{s}_foot"),
+            ("foot", f"{s}_toes"),
+            ("toes", None),
+        )
+    },
 }
 
 
@@ -57,7 +85,9 @@ class JointMap:
     def __post_init__(self) -> None:
         unknown = sorted(set(self.joints) - set(LINKS))
         if unknown:
-            raise RetargetError(f"map {self.name!r}: {', '.join(unknown)} are not physics links ({', '.join(LINKS)})")
+            raise RetargetError(
+                f"map {self.name!r}: {', '.join(unknown)} are not physics links ({', '.join(LINKS)})"
+            )
         missing = [link for link in REQUIRED if link not in self.joints]
         if missing:
             raise RetargetError(f"map {self.name!r} lacks the required links {', '.join(missing)}")
@@ -66,7 +96,9 @@ class JointMap:
             if not isinstance(joint, str) or not joint:
                 raise RetargetError(f"map {self.name!r}: link {link!r} needs a joint name")
             if joint in used:
-                raise RetargetError(f"map {self.name!r}: joint {joint!r} is mapped to both {used[joint]} and {link}")
+                raise RetargetError(
+                    f"map {self.name!r}: joint {joint!r} is mapped to both {used[joint]} and {link}"
+                )
             used[joint] = link
 
     def check(self, rig: Rig) -> None:
@@ -74,16 +106,18 @@ class JointMap:
         names = set(rig.names)
         missing = [f"{link} -> {joint!r}" for link, joint in self.joints.items() if joint not in names]
         if missing:
-            raise RetargetError(f"rig {rig.name!r} lacks joints that map {self.name!r} names: {', '.join(missing)}")
+            raise RetargetError(
+                f"rig {rig.name!r} lacks joints that map {self.name!r} names: {', '.join(missing)}"
+            )
 
 
 def _parse(data: Mapping[str, object], name: str) -> JointMap:
     table = data.get("map")
     if not isinstance(table, Mapping):
-        raise RetargetError(f"map {name!r} needs a [map] table of link = \"joint\"")
+        raise RetargetError(f'map {name!r} needs a [map] table of link = "joint"')
     hierarchy = data.get("hierarchy", {})
     if not isinstance(hierarchy, Mapping):
-        raise RetargetError(f"map {name!r}: [hierarchy] must be a table of joint = \"parent\"")
+        raise RetargetError(f'map {name!r}: [hierarchy] must be a table of joint = "parent"')
     return JointMap(str(data.get("name", name)), dict(table), dict(hierarchy))
 
 
@@ -112,7 +146,9 @@ def load_mapping(spec: str | Path) -> JointMap:
         text = path.read_text()
         data = json.loads(text) if path.suffix.lower() == ".json" else tomllib.loads(text)
     except OSError as exc:
-        raise RetargetError(f"cannot read map {path}: {exc.strerror} (presets: {', '.join(PRESETS)})") from exc
+        raise RetargetError(
+            f"cannot read map {path}: {exc.strerror} (presets: {', '.join(PRESETS)})"
+        ) from exc
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
         raise RetargetError(f"map {path}: {exc}") from exc
     if not isinstance(data, Mapping):
@@ -136,7 +172,10 @@ _LIMB_WORDS: dict[str, tuple[str, ...]] = {
     "foot": ("foot", "ankle"),
     "toes": ("toebase", "toes", "toe", "ball"),
 }
-_SIDE = {"l": re.compile(r"^(left|l)(?=[a-z0-9])|(left|l)$"), "r": re.compile(r"^(right|r)(?=[a-z0-9])|(right|r)$")}
+_SIDE = {
+    "l": re.compile(r"^(left|l)(?=[a-z0-9])|(left|l)$"),
+    "r": re.compile(r"^(right|r)(?=[a-z0-9])|(right|r)$"),
+}
 
 
 def _by_keywords(rig: Rig) -> dict[str, str]:
@@ -157,8 +196,11 @@ def _by_keywords(rig: Rig) -> dict[str, str]:
                     taken.add(hit)
                     break
     unsided = {j: _normalise(j) for j in rig.names if j not in taken}
-    for link, stems in (("pelvis", ("hips", "pelvis", "hip")), ("head", ("neck", "neck1", "head")),
-                        ("abdomen", ("spine", "spine01", "spine1", "lowerback", "chest"))):
+    for link, stems in (
+        ("pelvis", ("hips", "pelvis", "hip")),
+        ("head", ("neck", "neck1", "head")),
+        ("abdomen", ("spine", "spine01", "spine1", "lowerback", "chest")),
+    ):
         hit = next((j for stem in stems for j, n in unsided.items() if n == stem and j not in taken), None)
         if hit is not None:
             joints[link] = hit
@@ -175,7 +217,11 @@ def suggest_mapping(rig: Rig) -> JointMap:
     best: tuple[int, int, str, dict[str, str]] | None = None
     for name in PRESETS:
         candidate = preset(name)
-        joints = {link: by_normal[_normalise(j)] for link, j in candidate.joints.items() if _normalise(j) in by_normal}
+        joints = {
+            link: by_normal[_normalise(j)]
+            for link, j in candidate.joints.items()
+            if _normalise(j) in by_normal
+        }
         if any(link not in joints for link in REQUIRED):
             continue
         shared = sum(_normalise(j) in by_normal for j in candidate.hierarchy)
@@ -189,6 +235,6 @@ def suggest_mapping(rig: Rig) -> JointMap:
     if missing:
         raise RetargetError(
             f"rig {rig.name!r}: no joint matches the required links {', '.join(missing)}; "
-            "give a map file (link = \"joint\")"
+            'give a map file (link = "joint")'
         )
     return JointMap("suggested by keywords", joints)

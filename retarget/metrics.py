@@ -31,9 +31,9 @@ def non_penetration(points: FloatArray, floor: float = 0.0) -> float:
 def bone_directions(binding: Binding, world_p: FloatArray) -> tuple[tuple[str, ...], FloatArray]:
     """Unit directions (F, B, 3) of the bones between a rig's mapped joints (a link's joint to
     its next link's), for the links mapped on both ends; and their link names."""
-    links = tuple(l for l in LINKS if l in binding.index and NEXT_LINK[l] in binding.index)
-    start = [binding.index[l] for l in links]
-    end = [binding.index[NEXT_LINK[l]] for l in links]
+    links = tuple(link for link in LINKS if link in binding.index and NEXT_LINK[link] in binding.index)
+    start = [binding.index[link] for link in links]
+    end = [binding.index[NEXT_LINK[link]] for link in links]
     vectors = world_p[:, end] - world_p[:, start]
     return links, vectors / np.linalg.norm(vectors, axis=-1, keepdims=True)
 

@@ -57,7 +57,12 @@ def _frame_along(direction: FloatArray, axis: str) -> FloatArray:
 
 
 def reference_rig(
-    name: str, *, pose: str = "t", axes: str = "y", scale: float = 1.0, yaw_deg: float = 0.0,
+    name: str,
+    *,
+    pose: str = "t",
+    axes: str = "y",
+    scale: float = 1.0,
+    yaw_deg: float = 0.0,
     joint_map: JointMap | None = None,
 ) -> Rig:
     """A rig in preset ``name``'s naming and hierarchy (module docstring for the options)."""
@@ -103,7 +108,9 @@ def reference_rig(
                 bone = tips[link] - position[parent]
             else:
                 grand = parent_of[parent]
-                bone = position[parent] - (position[grand] if grand is not None else position[parent] - [0, 0, 0.1])
+                bone = position[parent] - (
+                    position[grand] if grand is not None else position[parent] - [0, 0, 0.1]
+                )
             position[joint] = position[parent] + 0.5 * bone
     yaw = Rotation.from_euler("z", yaw_deg, degrees=True).as_matrix()
     world = {j: scale * (yaw @ p) for j, p in position.items()}
@@ -116,7 +123,9 @@ def reference_rig(
         direction = world[ahead] - world[joint] if ahead is not None else np.zeros(3)
         if np.linalg.norm(direction) < 1e-6:
             parent = parent_of[joint]
-            direction = world[joint] - world[parent] if parent is not None else yaw @ np.array([0.0, 0.0, 1.0])
+            direction = (
+                world[joint] - world[parent] if parent is not None else yaw @ np.array([0.0, 0.0, 1.0])
+            )
         if np.linalg.norm(direction) < 1e-6:
             direction = yaw @ np.array([0.0, 0.0, 1.0])
         frames[joint] = _frame_along(direction, axes)

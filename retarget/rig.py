@@ -185,14 +185,20 @@ def description_from_rig(rig: Rig, *, up: str = "y", metres_per_unit: float = 0.
         if skeleton.parents[j] >= 0:
             entry["parent"] = skeleton.names[skeleton.parents[j]]
         joints.append(entry)
-    return {"name": rig.name, "up": up, "metres_per_unit": metres_per_unit, "sole": rig.sole, "joints": joints}
+    return {
+        "name": rig.name,
+        "up": up,
+        "metres_per_unit": metres_per_unit,
+        "sole": rig.sole,
+        "joints": joints,
+    }
 
 
 def rig_from_skeleton(skeleton: Skeleton, name: str = "rig", **metadata: object) -> Rig:
     """A Rig from a Skeleton already in our world (a clip read by an exporter)."""
     entries = [
         (n, None if p < 0 else skeleton.names[p], skeleton.offsets[j], skeleton.rest_rotations[j])
-        for j, (n, p) in enumerate(zip(skeleton.names, skeleton.parents))
+        for j, (n, p) in enumerate(zip(skeleton.names, skeleton.parents, strict=True))
     ]
     rig = rig_from_joints(entries, name=name, up="z", metres_per_unit=1.0)
     return Rig(rig.skeleton, name=name, **metadata)  # type: ignore[arg-type]
@@ -204,8 +210,12 @@ def rig_from_character(character: object | None = None) -> Rig:
     from physcap.character import Character
 
     char = character if isinstance(character, Character) else Character()
-    tips = {link.name: point for link in char.links for name, point in link.points.items()
-            if name.endswith("_tip") or name == "head_top"}
+    tips = {
+        link.name: point
+        for link in char.links
+        for name, point in link.points.items()
+        if name.endswith("_tip") or name == "head_top"
+    }
     return Rig(char.skeleton, name="physcap", sole=char.contact_radius, tips=tips)
 
 
@@ -239,4 +249,6 @@ def load_rig(path: Path, *, up: str = "y", metres_per_unit: float = 0.01) -> Rig
         raise RetargetError(f"{path}: not a usable rig: {exc}") from exc
     except RetargetError as exc:
         raise RetargetError(f"{path}: {exc}") from exc
-    raise RetargetError(f"{path}: unknown rig format {suffix!r} (use .bvh, .toml, .json, .usd*, .gltf or .glb)")
+    raise RetargetError(
+        f"{path}: unknown rig format {suffix!r} (use .bvh, .toml, .json, .usd*, .gltf or .glb)"
+    )

@@ -51,6 +51,7 @@ _PREVIOUS_LINK = {b: a for a, b in NEXT_LINK.items() if b is not None}
 
 # -- rotation helpers, vectorised over leading axes ------------------------------------------
 
+
 def _norm(v: FloatArray) -> FloatArray:
     return np.sqrt(np.sum(v * v, axis=-1))
 
@@ -73,9 +74,21 @@ def _matrix_from_quat(q: FloatArray) -> FloatArray:
     q = q / _norm(q)[..., None]
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     R = np.empty(q.shape[:-1] + (3, 3))
-    R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
-    R[..., 1, 0], R[..., 1, 1], R[..., 1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
-    R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+    R[..., 0, 0], R[..., 0, 1], R[..., 0, 2] = (
+        1 - 2 * (y * y + z * z),
+        2 * (x * y - z * w),
+        2 * (x * z + y * w),
+    )
+    R[..., 1, 0], R[..., 1, 1], R[..., 1, 2] = (
+        2 * (x * y + z * w),
+        1 - 2 * (x * x + z * z),
+        2 * (y * z - x * w),
+    )
+    R[..., 2, 0], R[..., 2, 1], R[..., 2, 2] = (
+        2 * (x * z - y * w),
+        2 * (y * z + x * w),
+        1 - 2 * (x * x + y * y),
+    )
     return R
 
 
@@ -86,12 +99,15 @@ def _quat_from_matrix(R: FloatArray) -> FloatArray:
     m00, m01, m02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
     m10, m11, m12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
     m20, m21, m22 = R[..., 2, 0], R[..., 2, 1], R[..., 2, 2]
-    candidates = np.stack([
-        np.stack([1.0 + m00 - m11 - m22, m01 + m10, m02 + m20, m21 - m12], axis=-1),
-        np.stack([m01 + m10, 1.0 - m00 + m11 - m22, m12 + m21, m02 - m20], axis=-1),
-        np.stack([m02 + m20, m12 + m21, 1.0 - m00 - m11 + m22, m10 - m01], axis=-1),
-        np.stack([m21 - m12, m02 - m20, m10 - m01, 1.0 + m00 + m11 + m22], axis=-1),
-    ], axis=-2)  # row k is 4 q_k times q, with q_k the largest component in branch k
+    candidates = np.stack(
+        [
+            np.stack([1.0 + m00 - m11 - m22, m01 + m10, m02 + m20, m21 - m12], axis=-1),
+            np.stack([m01 + m10, 1.0 - m00 + m11 - m22, m12 + m21, m02 - m20], axis=-1),
+            np.stack([m02 + m20, m12 + m21, 1.0 - m00 - m11 + m22, m10 - m01], axis=-1),
+            np.stack([m21 - m12, m02 - m20, m10 - m01, 1.0 + m00 + m11 + m22], axis=-1),
+        ],
+        axis=-2,
+    )  # row k is 4 q_k times q, with q_k the largest component in branch k
     best = np.argmax(np.stack([m00, m11, m22, m00 + m11 + m22], axis=-1), axis=-1)
     q = np.take_along_axis(candidates, best[..., None, None], axis=-2)[..., 0, :]
     q /= _norm(q)[..., None]
@@ -128,6 +144,7 @@ def _swing(u: FloatArray, v: FloatArray) -> FloatArray:
 
 # -- kinematics -----------------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class _Kinematics:
     """Forward kinematics of one skeleton as a few batched products: world rotations level by
@@ -150,7 +167,9 @@ class _Kinematics:
                 paths[j] = paths[p]
                 paths[j, j] = 1.0
         parent_array = np.maximum(np.asarray(parents), 0)
-        levels = tuple((g, parent_array[g]) for d in range(1, depth.max() + 1) if (g := np.flatnonzero(depth == d)).size)
+        levels = tuple(
+            (g, parent_array[g]) for d in range(1, depth.max() + 1) if (g := np.flatnonzero(depth == d)).size
+        )
         return cls(parent_array, np.asarray(offsets), levels, paths)
 
     def world_rotations(self, local: FloatArray) -> FloatArray:
@@ -167,6 +186,7 @@ class _Kinematics:
 
 
 # -- binding a rig to the physics links -----------------------------------------------------
+
 
 @dataclass(frozen=True)
 class Binding:
@@ -262,11 +282,22 @@ def bind(rig: Rig, joint_map: JointMap) -> Binding:
             C[j] = _swing(direction, np.asarray(canonical_dirs[link])) @ to_body @ R0[j]
         else:
             C[j] = (C[parent] if parent >= 0 else to_body @ np.eye(3)) @ local[j]
-    P = _Kinematics.of(rig.skeleton.parents, rig.skeleton.offsets).positions(C[None], rig.skeleton.offsets[:1])[0]
-    foot_joints = sorted({j for s in "lr" for j in (index[f"{s}_foot"], *_descendants(rig.skeleton.parents, index[f"{s}_foot"]))})
+    P = _Kinematics.of(rig.skeleton.parents, rig.skeleton.offsets).positions(
+        C[None], rig.skeleton.offsets[:1]
+    )[0]
+    foot_joints = sorted(
+        {
+            j
+            for s in "lr"
+            for j in (index[f"{s}_foot"], *_descendants(rig.skeleton.parents, index[f"{s}_foot"]))
+        }
+    )
     floor = float(P[foot_joints, 2].min()) - rig.sole
-    legs = [np.linalg.norm(P[index[f"{s}_shank"]] - P[index[f"{s}_thigh"]])
-            + np.linalg.norm(P[index[f"{s}_foot"]] - P[index[f"{s}_shank"]]) for s in "lr"]
+    legs = [
+        np.linalg.norm(P[index[f"{s}_shank"]] - P[index[f"{s}_thigh"]])
+        + np.linalg.norm(P[index[f"{s}_foot"]] - P[index[f"{s}_shank"]])
+        for s in "lr"
+    ]
     foot_points = []
     for name in CONTACT_NAMES:
         side = name[0]
@@ -275,18 +306,28 @@ def bind(rig: Rig, joint_map: JointMap) -> Binding:
             toe = P[index[f"{side}_toes"]]
         else:  # no toe joint: the foot's most forward descendant, else a typical foot length
             below = _descendants(rig.skeleton.parents, index[f"{side}_foot"])
-            toe = P[max(below, key=lambda k: P[k, 0])] if below else ankle + [0.09 * float(np.mean(legs)), 0, 0]
+            toe = (
+                P[max(below, key=lambda k: P[k, 0])] if below else ankle + [0.09 * float(np.mean(legs)), 0, 0]
+            )
         ahead = np.array([toe[0] - ankle[0], toe[1] - ankle[1], 0.0])
         point = toe.copy() if name.endswith("forefoot") else ankle - HEEL_PER_BALL * ahead
         point[2] = floor
         foot_points.append(C[index[f"{side}_foot"]].T @ (point - ankle))
     return Binding(
-        rig, joint_map, index, C, P, floor, float(P[index["pelvis"], 2] - floor), float(np.mean(legs)),
+        rig,
+        joint_map,
+        index,
+        C,
+        P,
+        floor,
+        float(P[index["pelvis"], 2] - floor),
+        float(np.mean(legs)),
         np.array(foot_points),
     )
 
 
 # -- floor contacts -------------------------------------------------------------------------
+
 
 class _FootPlanter:
     """Targets for the 4 foot points: planted where in contact (settling onto the floor over
@@ -313,7 +354,9 @@ class _FootPlanter:
         before = np.concatenate([(self.frames_in >= 0)[None], contact[:-1]])
         touch = contact & ~before
         touched = np.maximum.accumulate(np.where(touch, frame, -1), axis=0)
-        anchor = np.where((touched >= 0)[..., None], points[np.maximum(touched, 0), np.arange(4)], self.anchor)
+        anchor = np.where(
+            (touched >= 0)[..., None], points[np.maximum(touched, 0), np.arange(4)], self.anchor
+        )
         frames_in = np.where(touched >= 0, frame - touched, self.frames_in + frame + 1)
         settle = np.minimum(1.0, (frames_in + 1) / self.blend)
         planted = anchor.copy()
@@ -323,7 +366,9 @@ class _FootPlanter:
         released = np.maximum.accumulate(np.where(let_go, frame, -1), axis=0)
         safe = np.maximum(released, 0)
         columns = np.arange(4)
-        release = np.where((released >= 0)[..., None], previous[safe, columns] - points[safe, columns], self.release)
+        release = np.where(
+            (released >= 0)[..., None], previous[safe, columns] - points[safe, columns], self.release
+        )
         frames_out = np.where(released >= 0, frame - released, self.frames_out + frame + 1)
         ease = np.maximum(0.0, 1.0 - frames_out / self.blend)[..., None]
         target = np.where(contact[..., None], planted, points + ease * release)
@@ -341,6 +386,7 @@ def floor_height(points: FloatArray) -> float:
 
 # -- the retargeter -------------------------------------------------------------------------
 
+
 class Retargeter:
     """Moves motion from a source rig (default: the physics character) onto a target rig.
 
@@ -349,8 +395,14 @@ class Retargeter:
     """
 
     def __init__(
-        self, target: Rig, target_map: JointMap | None = None, source: Rig | None = None,
-        source_map: JointMap | None = None, *, fps: float = 30.0, plant_feet: bool = True,
+        self,
+        target: Rig,
+        target_map: JointMap | None = None,
+        source: Rig | None = None,
+        source_map: JointMap | None = None,
+        *,
+        fps: float = 30.0,
+        plant_feet: bool = True,
     ) -> None:
         source = source if source is not None else rig_from_character()
         if source_map is None:
@@ -362,7 +414,10 @@ class Retargeter:
         links = [link for link in LINKS if link in self.source.index and link in self.target.index]
         self._source_joints = np.array([self.source.index[link] for link in links])
         self._target_joints = np.array([self.target.index[link] for link in links])
-        self._offsets = np.swapaxes(self.source.canonical[self._source_joints], -1, -2) @ self.target.canonical[self._target_joints]
+        self._offsets = (
+            np.swapaxes(self.source.canonical[self._source_joints], -1, -2)
+            @ self.target.canonical[self._target_joints]
+        )
         t_skel, s_skel = self.target.rig.skeleton, self.source.rig.skeleton
         self._scale = self.target.leg_length / self.source.leg_length
         self._source_kinematics = _Kinematics.of(s_skel.parents, s_skel.offsets)
@@ -384,7 +439,9 @@ class Retargeter:
         self._free_products = np.array(products).reshape(-1, 3, 3)
         slot = {link: k for k, link in enumerate(links)}
         self._leg_slots = np.array([[slot[f"{s}_{p}"] for p in ("thigh", "shank", "foot")] for s in "lr"])
-        self._leg_joints = np.array([[self.target.index[f"{s}_{p}"] for p in ("thigh", "shank", "foot")] for s in "lr"])
+        self._leg_joints = np.array(
+            [[self.target.index[f"{s}_{p}"] for p in ("thigh", "shank", "foot")] for s in "lr"]
+        )
         C = self.target.canonical
         self._knee_axes = np.einsum("kji,j->ki", C[self._leg_joints[:, 0]], [0.0, 1.0, 0.0])  # thigh-local
         self._planter = _FootPlanter(self.fps)
@@ -414,7 +471,11 @@ class Retargeter:
         return G, self._source_kinematics.positions(G, root)
 
     def _solve(
-        self, source_R: FloatArray, source_P: FloatArray, contacts: BoolArray | None, floor: float,
+        self,
+        source_R: FloatArray,
+        source_P: FloatArray,
+        contacts: BoolArray | None,
+        floor: float,
         planter: _FootPlanter,
     ) -> tuple[FloatArray, FloatArray]:
         """Target root positions (F, 3) and local rotations (F, J, 4) from the source's world
@@ -430,14 +491,20 @@ class Retargeter:
             free = self.target.points(G, P)
             targets = planter.targets(free, contacts)
             if not np.array_equal(targets, free):  # feet already where they should be: no IK
-                mapped_R, shift = self._fit_legs(mapped_R, G, P, free, targets)
+                mapped_R, shift = self._fit_legs(mapped_R, G, P, free, targets, contacts)
                 G, P = self._pose(mapped_R, pelvis + shift)
         local = G.copy()
         local[:, 1:] = np.swapaxes(G[:, self._target_parents], -1, -2) @ G[:, 1:]
         return P[:, 0], _quat_from_matrix(local)
 
     def _fit_legs(
-        self, mapped_R: FloatArray, G: FloatArray, P: FloatArray, free: FloatArray, targets: FloatArray,
+        self,
+        mapped_R: FloatArray,
+        G: FloatArray,
+        P: FloatArray,
+        free: FloatArray,
+        targets: FloatArray,
+        contacts: BoolArray,
     ) -> tuple[FloatArray, FloatArray]:
         """Move each foot onto its targets (rotation then translation, least squares) and the
         leg after it by two-bone IK; lower the pelvis where a leg cannot reach."""
@@ -447,10 +514,17 @@ class Retargeter:
         turn = _swing(ball - heel, ball_t - heel_t)
         heel_arm = np.einsum("flij,flj->fli", turn, heel - ankle)
         ball_arm = np.einsum("flij,flj->fli", turn, ball - ankle)
-        ankle_t = 0.5 * (heel_t - heel_arm + ball_t - ball_arm)
+        # A planted point is met exactly when its partner is free; two planted (or two free)
+        # points share the misfit.
+        heel_weight = np.where(contacts[:, 0::2] == contacts[:, 1::2], 0.5, contacts[:, 0::2].astype(float))[
+            ..., None
+        ]
+        ankle_t = heel_weight * (heel_t - heel_arm) + (1.0 - heel_weight) * (ball_t - ball_arm)
         # Targets from different frames need not fit the rigid foot: whatever the least
         # squares leaves below the floor is lifted onto it.
-        ankle_t[..., 2] += np.maximum(0.0, -np.minimum(ankle_t[..., 2] + heel_arm[..., 2], ankle_t[..., 2] + ball_arm[..., 2]))
+        ankle_t[..., 2] += np.maximum(
+            0.0, -np.minimum(ankle_t[..., 2] + heel_arm[..., 2], ankle_t[..., 2] + ball_arm[..., 2])
+        )
         upper, lower, reach = _norm(knee - hip), _norm(ankle - knee), _norm(ankle_t - hip)
         excess = np.maximum(0.0, reach - _REACH * (upper + lower))
         shift = np.sum(excess[..., None] * _unit(ankle_t - hip), axis=1)
@@ -499,11 +573,16 @@ class Retargeter:
         return Clip(self.target.rig.skeleton, clip.times, root, rotations, contacts)
 
     def process_frame(
-        self, root_position: FloatArray, rotations: FloatArray, contacts: BoolArray | None = None,
+        self,
+        root_position: FloatArray,
+        rotations: FloatArray,
+        contacts: BoolArray | None = None,
     ) -> tuple[FloatArray, FloatArray]:
         """One live frame: the source root (3,) and local rotations (J_s, 4) quat_xyzw, the
         contacts (4,) -> the target root (3,) and local rotations (J_t, 4)."""
-        G, P = self._source_pose(np.asarray(root_position, dtype=np.float64)[None], np.asarray(rotations)[None])
+        G, P = self._source_pose(
+            np.asarray(root_position, dtype=np.float64)[None], np.asarray(rotations)[None]
+        )
         flags = None if contacts is None else np.asarray(contacts, dtype=bool)[None]
         root, local = self._solve(G, P, flags, self.source_floor, self._planter)
         return root[0], local[0]

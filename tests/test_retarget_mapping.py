@@ -57,17 +57,37 @@ def test_suggestions_on_real_rigs(path: str, up: str, expected: str | None) -> N
 
 
 def test_suggestion_ignores_namespaces_and_falls_back_to_keywords() -> None:
-    renamed = rig_from_joints([
-        (n.replace("mixamorig:", "mixamorig1:"), p.replace("mixamorig:", "mixamorig1:") or None, [0, 0.1 * (k > 0), 0], None)
-        for k, (n, p) in enumerate(preset("mixamo").hierarchy.items())
-    ])
+    renamed = rig_from_joints(
+        [
+            (
+                n.replace("mixamorig:", "mixamorig1:"),
+                p.replace("mixamorig:", "mixamorig1:") or None,
+                [0, 0.1 * (k > 0), 0],
+                None,
+            )
+            for k, (n, p) in enumerate(preset("mixamo").hierarchy.items())
+        ]
+    )
     assert suggest_mapping(renamed).joints["l_hand"] == "mixamorig1:LeftHand"
-    keywords = rig_from_joints([
-        ("pelvis", None, [0, 0, 1], None), ("spine", "pelvis", [0, 0, 0.1], None), ("neck", "spine", [0, 0, 0.4], None),
-        *[(f"{s}_{part}", parent.format(s=s), [0, 0.1, -0.1], None) for s in ("l", "r") for part, parent in (
-            ("upperarm", "spine"), ("forearm", "{s}_upperarm"), ("hand", "{s}_forearm"),
-            ("thigh", "pelvis"), ("calf", "{s}_thigh"), ("foot", "{s}_calf"))],
-    ])
+    keywords = rig_from_joints(
+        [
+            ("pelvis", None, [0, 0, 1], None),
+            ("spine", "pelvis", [0, 0, 0.1], None),
+            ("neck", "spine", [0, 0, 0.4], None),
+            *[
+                (f"{s}_{part}", parent.format(s=s), [0, 0.1, -0.1], None)
+                for s in ("l", "r")
+                for part, parent in (
+                    ("upperarm", "spine"),
+                    ("forearm", "{s}_upperarm"),
+                    ("hand", "{s}_forearm"),
+                    ("thigh", "pelvis"),
+                    ("calf", "{s}_thigh"),
+                    ("foot", "{s}_calf"),
+                )
+            ],
+        ]
+    )
     joint_map = suggest_mapping(keywords)
     assert joint_map.joints["l_shank"] == "l_calf" and joint_map.joints["abdomen"] == "spine"
 
@@ -98,8 +118,19 @@ def test_bad_maps(joints: dict, message: str) -> None:
 
 def test_rig_missing_a_required_joint_is_named() -> None:
     names = [n for n in preset("unity").hierarchy if n != "LeftLowerLeg"]
-    rig = rig_from_joints([(n, preset("unity").hierarchy[n] if preset("unity").hierarchy[n] in names else
-                            (None if n == "Hips" else "Hips"), [0, 0.1 * (n != "Hips"), 0], None) for n in names])
+    rig = rig_from_joints(
+        [
+            (
+                n,
+                preset("unity").hierarchy[n]
+                if preset("unity").hierarchy[n] in names
+                else (None if n == "Hips" else "Hips"),
+                [0, 0.1 * (n != "Hips"), 0],
+                None,
+            )
+            for n in names
+        ]
+    )
     with pytest.raises(RetargetError, match="l_shank"):
         suggest_mapping(rig)
     with pytest.raises(RetargetError, match=r"l_shank -> 'LeftLowerLeg'"):

@@ -7,12 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import DATA
 
 from physcap.errors import RetargetError
 from retarget.reference import reference_rig
 from retarget.rig import description_from_rig, load_rig, rig_from_description, rig_from_joints
-
-from conftest import DATA
 
 OTHER = DATA / "mocap" / "other"
 
@@ -47,8 +46,12 @@ def test_description_round_trip_y_up_centimetres(tmp_path: Path, suffix: str) ->
     else:
         lines = [f'name = "{data["name"]}"', 'up = "y"', "metres_per_unit = 0.01"]
         for joint in data["joints"]:
-            lines += ["[[joints]]", f'name = "{joint["name"]}"', f"offset = {joint['offset']}",
-                      f"rotation = {joint['rotation']}"]
+            lines += [
+                "[[joints]]",
+                f'name = "{joint["name"]}"',
+                f"offset = {joint['offset']}",
+                f"rotation = {joint['rotation']}",
+            ]
             if "parent" in joint:
                 lines.append(f'parent = "{joint["parent"]}"')
         path.write_text("\n".join(lines) + "\n")
@@ -63,7 +66,9 @@ def test_description_round_trip_y_up_centimetres(tmp_path: Path, suffix: str) ->
 
 
 def test_joints_in_any_order_are_sorted_parents_first() -> None:
-    rig = rig_from_joints([("b", "a", [0, 1, 0], None), ("a", None, [0, 0, 0], None), ("c", "b", [0, 1, 0], None)])
+    rig = rig_from_joints(
+        [("b", "a", [0, 1, 0], None), ("a", None, [0, 0, 0], None), ("c", "b", [0, 1, 0], None)]
+    )
     assert rig.names == ("a", "b", "c") and rig.skeleton.parents == (-1, 0, 1)
 
 
@@ -80,9 +85,10 @@ def test_joints_in_any_order_are_sorted_parents_first() -> None:
 )
 def test_bad_hierarchies_are_named(joints: list, message: str) -> None:
     with pytest.raises(RetargetError, match=message):
-        rig_from_description({"joints": [
-            {"name": n, "offset": o, **({"parent": p} if p else {})} for n, p, o in joints
-        ]}, name="bad")
+        rig_from_description(
+            {"joints": [{"name": n, "offset": o, **({"parent": p} if p else {})} for n, p, o in joints]},
+            name="bad",
+        )
 
 
 def test_bad_rig_files(tmp_path: Path) -> None:
