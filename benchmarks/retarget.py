@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -170,22 +171,24 @@ def throughput(rig_path: Path) -> None:
         f"process_frame physics -> ue5 (live): median {1e6 * np.median(times[100:]):.0f} us, p99 "
         f"{1e6 * np.percentile(times[100:], 99):.0f} us  [target well under 1000 us]"
     )
-    sources = [DATA / "cmu" / f"16_{k:02d}.bvh" for k in range(11, 35)]
+    sources = sorted((DATA / "cmu").glob("16_*.bvh"))
     with tempfile.TemporaryDirectory() as out:
         options = Options(rig_path, Path(out), "bvh", "mixamo", source_metres_per_unit=CMU_METRES_PER_UNIT)
         frames = sum(read_clip(s).n_frames for s in sources)
-        walls = {}
+        walls, work = {}, {}
         for jobs in (1, 2):
             start = time.perf_counter()
             results = retarget_files(sources, options, jobs=jobs, write=discard)
             walls[jobs] = time.perf_counter() - start
+            work[jobs] = sum(r.seconds for r in results)
             failed = [r for r in results if r.error]
             if failed:
                 print(f"  {len(failed)} failed: {failed[0].error}")
     print(
         f"batch of {len(sources)} CMU clips ({frames} frames at 120 fps, read + solve, output discarded): "
         f"-j1 {walls[1]:.2f} s ({frames / walls[1] / 120:.0f}x real time), -j2 {walls[2]:.2f} s; "
-        f"speed-up {walls[1] / walls[2]:.2f}x [target close to 2x; this machine's 2 cores are shared]"
+        f"speed-up {walls[1] / walls[2]:.2f}x [target close to 2x]; time inside workers {work[1]:.2f} s"
+        f" vs {work[2]:.2f} s; {len(os.sched_getaffinity(0))} cores, load average {os.getloadavg()[0]:.1f}"
     )
 
 
@@ -196,7 +199,14 @@ def discard(clip: Clip, path: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--quick", action="store_true", help="fewer identity frames")
+    parser.add_argument("--only-throughput", action="store_true", help="only the speed measurements")
     args = parser.parse_args()
+    if args.only_throughput:
+        with tempfile.TemporaryDirectory() as folder:
+            rig_path = Path(folder) / "mixamo_t.json"
+            rig_path.write_text(json.dumps(description_from_rig(reference_rig("mixamo"))))
+            throughput(rig_path)
+        return
     identity(30 if args.quick else 120)
     round_trips()
     with tempfile.TemporaryDirectory() as folder:

@@ -19,6 +19,7 @@ import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cache
 from importlib import resources
 from pathlib import Path
 
@@ -129,8 +130,9 @@ def _preset_names() -> tuple[str, ...]:
 PRESETS: tuple[str, ...] = _preset_names()
 
 
+@cache
 def preset(name: str) -> JointMap:
-    """A shipped preset by name (``PRESETS``)."""
+    """A shipped preset by name (``PRESETS``); read once per process."""
     if name not in PRESETS:
         raise RetargetError(f"no mapping preset {name!r}; presets: {', '.join(PRESETS)}")
     text = (resources.files("retarget") / "presets" / f"{name}.toml").read_text()
