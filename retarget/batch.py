@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+import exporters
 from physcap.errors import ConfigError, FormatError, PhyscapError
 from physcap.records import Clip
 
@@ -28,7 +29,6 @@ from .rig import Rig, load_rig, rig_from_skeleton
 from .solve import Retargeter, bind
 
 SUFFIXES: dict[str, str] = {"usd": ".usda", "bvh": ".bvh", "json": ".json", "gltf": ".glb"}
-Writer = Callable[[Clip, Path], None]
 
 
 @dataclass(frozen=True)
@@ -94,24 +94,7 @@ def read_clip(path: Path, *, up: str = "auto", metres_per_unit: float = 0.01) ->
         except FormatError as exc:
             raise FormatError(f"{path}: {exc}") from exc
         return clip
-    import exporters
-
-    load = getattr(exporters, "load", None)
-    if load is None:
-        raise FormatError(
-            f"{path}: reading {path.suffix} clips needs exporters.load, which is not available yet"
-        )
-    return load(path)
-
-
-def save_clip(clip: Clip, path: Path) -> None:
-    """Write a clip with ``exporters.save`` (imported when first needed)."""
-    import exporters
-
-    save = getattr(exporters, "save", None)
-    if save is None:
-        raise FormatError(f"writing {path.suffix} needs exporters.save, which is not available yet")
-    save(clip, path)
+    return exporters.load(path)
 
 
 @lru_cache(maxsize=4)
@@ -132,7 +115,7 @@ def _source_map(source: Rig, spec: str | None) -> JointMap:
     return suggest_mapping(source)
 
 
-def retarget_file(source: Path, options: Options, write: Writer = save_clip) -> Result:
+def retarget_file(source: Path, options: Options) -> Result:
     """Retarget one source file onto the batch's rig and write it to ``options.out_dir``."""
     start = time.perf_counter()
     frames, fps = 0, 0.0
@@ -148,7 +131,7 @@ def retarget_file(source: Path, options: Options, write: Writer = save_clip) -> 
         )
         result = retargeter.retarget(clip)
         output = Path(options.out_dir) / (Path(source).stem + SUFFIXES[options.format])
-        write(result, output)
+        exporters.save(result, output)
     except PhyscapError as error:
         return Result(Path(source), None, frames, fps, time.perf_counter() - start, str(error))
     return Result(Path(source), output, frames, fps, time.perf_counter() - start)
@@ -159,7 +142,6 @@ def retarget_files(
     options: Options,
     *,
     jobs: int = 1,
-    write: Writer = save_clip,
     on_result: Callable[[Result], None] | None = None,
 ) -> list[Result]:
     """Retarget every source, ``jobs`` processes at a time (1: in this process); results in
@@ -187,10 +169,10 @@ def retarget_files(
 
     if jobs <= 1:
         for k, source in enumerate(sources):
-            finish(k, lambda source=source: retarget_file(Path(source), options, write))
+            finish(k, lambda source=source: retarget_file(Path(source), options))
     else:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(retarget_file, Path(s), options, write): k for k, s in enumerate(sources)}
+            futures = {pool.submit(retarget_file, Path(s), options): k for k, s in enumerate(sources)}
             for future in as_completed(futures):
                 finish(futures[future], future.result)
     return [results[k] for k in range(len(sources))]

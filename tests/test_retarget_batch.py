@@ -10,22 +10,13 @@ import pytest
 from shared_paths import CMU
 from typer.testing import CliRunner
 
+import exporters
 from physcap.cli import app
 from physcap.errors import RetargetError
 from physcap.records import Clip
 from retarget.batch import Options, read_clip, retarget_files, summary
 from retarget.reference import reference_rig
 from retarget.rig import description_from_rig
-
-
-def write_npz(clip: Clip, path: Path) -> None:
-    """A stand-in writer (the exporters' writers land separately): arrays in an .npz."""
-    np.savez(
-        path.with_suffix(".npz"),
-        root=clip.root_positions,
-        rotations=clip.rotations,
-        names=np.array(clip.skeleton.names),
-    )
 
 
 @pytest.fixture()
@@ -41,16 +32,13 @@ def test_batch_goes_on_past_a_bad_clip(tmp_path: Path, rig_file: Path, jobs: int
     bad.write_text((CMU / "02_01.bvh").read_text()[:3000])
     sources = [CMU / "02_01.bvh", bad, CMU / "16_15.bvh"]
     options = Options(rig_file, tmp_path / "out", "bvh", "mixamo")
-    results = retarget_files(sources, options, jobs=jobs, write=write_npz)
+    results = retarget_files(sources, options, jobs=jobs)
     assert [r.error is None for r in results] == [True, False, True]
     assert results[1].error.startswith(f"{bad}: line 128: expected 'CHANNELS'")
-    written = np.load(tmp_path / "out" / "02_01.npz")
-    assert written["rotations"].shape == (343, len(reference_rig("mixamo").names), 4)
-    assert tuple(written["names"]) == reference_rig("mixamo").names
+    written = exporters.load(tmp_path / "out" / "02_01.bvh")
+    assert written.n_frames == read_clip(CMU / "02_01.bvh").n_frames
+    assert written.skeleton.names[: len(reference_rig("mixamo").names)] == reference_rig("mixamo").names
     assert "retargeted 2 of 3 clips" in summary(results) and "failed: " in summary(results)
-    # The output is the same clip a direct call gives.
-    direct = read_clip(CMU / "02_01.bvh")
-    assert written["root"].shape == (direct.n_frames, 3)
 
 
 def test_bad_rig_fails_before_any_clip(tmp_path: Path) -> None:
@@ -60,7 +48,7 @@ def test_bad_rig_fails_before_any_clip(tmp_path: Path) -> None:
         '[[joints]]\nname = "b"\nparent = "a"\noffset = [0, 1, 0]\n'
     )
     with pytest.raises(RetargetError, match="no root"):
-        retarget_files([CMU / "02_01.bvh"], Options(rig, tmp_path / "out"), write=write_npz)
+        retarget_files([CMU / "02_01.bvh"], Options(rig, tmp_path / "out"))
     assert not (tmp_path / "out").exists()
 
 
@@ -81,14 +69,9 @@ def test_cli_reports_each_clip_and_a_summary(tmp_path: Path, rig_file: Path) -> 
             "1",
         ],
     )
-    # Until exporters.save lands every write fails, and says why; the command exits non-zero.
-    import exporters
-
-    if getattr(exporters, "save", None) is None:
-        assert result.exit_code == 1 and "needs exporters.save" in result.output
-        assert "retargeted 0 of 1 clips" in result.output
-    else:
-        assert result.exit_code == 0 and (tmp_path / "out" / "02_01.usda").exists()
+    assert result.exit_code == 0 and "retargeted 1 of 1 clips" in result.output
+    usd = exporters.load(tmp_path / "out" / "02_01.usda")
+    assert usd.n_frames == 343 and usd.skeleton.names[0] == reference_rig("mixamo").names[0]
     bad = runner.invoke(
         app,
         [
