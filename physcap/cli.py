@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Annotated
 
@@ -167,3 +168,60 @@ def retarget(
     typer.echo(summary(results))
     if any(r.error is not None for r in results):
         raise typer.Exit(code=1)
+
+
+@app.command()
+def capture(
+    source: Annotated[str | None, typer.Argument(help="Video file, image folder, or recorded keypoints (.npz).")] = None,
+    camera: Annotated[int | None, typer.Option("--camera", help="Capture live from this webcam index.")] = None,
+    export: Annotated[list[Path] | None, typer.Option(help="Animation file to write (.usda .usdc .bvh .json .gltf "
+                                                            ".glb); repeat for several.")] = None,
+    stream: Annotated[str | None, typer.Option(help="Stream poses live over UDP to HOST:PORT.")] = None,
+    stream_format: Annotated[str, typer.Option(help="Stream protocol: own, json or vmc.")] = "own",
+    height: Annotated[float, typer.Option(help="Subject height, metres.")] = DEFAULT_HEIGHT,
+    mass: Annotated[float, typer.Option(help="Body mass, kilograms.")] = DEFAULT_MASS,
+    fov: Annotated[float | None, typer.Option(help="Horizontal field of view of the camera, degrees.")] = None,
+    intrinsics: Annotated[Path | None, typer.Option(help="JSON file with fx, fy, cx, cy in pixels.")] = None,
+    floor: Annotated[str, typer.Option(help="auto (estimate from resting feet), unknown, or a 4x4 "
+                                            "T_world_camera file (.json/.npy).")] = "auto",
+    preview: Annotated[Path | None, typer.Option(help="Write a preview video (.mp4).")] = None,
+    plots: Annotated[Path | None, typer.Option(help="Write contact and ground-force plots (.png).")] = None,
+    report: Annotated[Path | None, typer.Option(help="Write the run report (.json).")] = None,
+    live: Annotated[bool, typer.Option(help="Play a file at its frame rate, as a live source.")] = False,
+) -> None:
+    """Capture motion from a video, a webcam or recorded keypoints, and export it."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from .capture import CaptureOptions
+    from .capture import capture as run_capture
+    from .errors import ConfigError
+
+    try:
+        if (source is None) == (camera is None):
+            raise ConfigError("give either a SOURCE file or --camera N")
+        spec = f"webcam:{camera}" if camera is not None else str(source)
+        floor_option: str | Path = floor if floor in ("auto", "unknown") else Path(floor)
+        options = CaptureOptions(tuple(export or ()), stream, stream_format, height, mass, fov, intrinsics,
+                                 floor_option, preview, plots, report, live or camera is not None)
+        columns = [TextColumn("capture"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
+                   TimeRemainingColumn()]
+        with Progress(*columns, transient=True) as bar:
+            task = bar.add_task("capture", total=None, rate="")
+            started = time.perf_counter()
+
+            def progress(done: int, total: int | None) -> None:
+                rate = done / max(time.perf_counter() - started, 1e-9)
+                bar.update(task, completed=done, total=total, rate=f"{rate:.1f} fps")
+
+            result = run_capture(spec, options, progress)
+    except PhyscapError as error:
+        raise fail(error) from error
+    r = result.report
+    typer.echo(f"captured {r['input']['frames']} frames at {r['fps']:.1f} fps "
+               f"({r['input']['frames_without_person']} without a person); {r['floor']['description']}")
+    typer.echo(f"latency median {r['latency_ms']['median']:.1f} ms; plausibility (Stage I -> final): "
+               f"PNP {r['plausibility']['stage1']['pnp']:.1%} -> {r['plausibility']['final']['pnp']:.1%}, "
+               f"foot skating {r['plausibility']['stage1']['foot_skating_m_per_s']:.3f} -> "
+               f"{r['plausibility']['final']['foot_skating_m_per_s']:.3f} m/s")
+    for path in result.written:
+        typer.echo(f"wrote {path}")
