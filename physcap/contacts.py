@@ -1,0 +1,162 @@
+"""Stage II: foot-contact and motion-state detection from 2D keypoints (paper Sec. 4.2).
+
+A small causal temporal convolutional network reads the 18 body landmarks of the last
+``WINDOW`` = 7 frames and gives five probabilities in ``STATE_NAMES`` order (heel and forefoot
+contact of each foot, stationary). Per frame it sees, in units of the person's torso length
+in the image (so the camera's distance and focal length drop out):
+
+- the pose relative to the current hip centre;
+- each foot keypoint's track over the window relative to its current position, and its
+  height above the lowest foot keypoint of that frame (measured in a prototype: these carry
+  far more than the normalised pose);
+- the hip centre's track relative to its current position and the log change of the torso's
+  image length (motion towards or away from the camera), for the stationary flag;
+- the confidences, and each frame's time before the current one (frame rates vary).
+
+``ContactDetector`` is the live stage (one frame in, earlier frames buffered);
+``predict_sequence`` runs whole sequences at once. Training lives in
+``physcap.contact_training``; the shipped weights are ``assets/contacts/contacts.pt``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+from torch import nn
+
+from .contact_data import INPUT_POINTS
+from .conventions import keypoint_set
+from .errors import ConfigError, FormatError
+from .records import STATE_NAMES, ContactState, Keypoints
+
+FloatArray = NDArray[np.float64]
+
+WINDOW = 7
+DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "assets" / "contacts" / "contacts.pt"
+FOOT_POINTS = tuple(i for i, p in enumerate(INPUT_POINTS) if p[2:] in ("ankle", "heel", "toe_tip"))
+_SHOULDERS = [INPUT_POINTS.index(p) for p in ("l_shoulder", "r_shoulder")]
+_HIPS = [INPUT_POINTS.index(p) for p in ("l_hip", "r_hip")]
+N_FEATURES = 2 * len(INPUT_POINTS) + 3 * len(FOOT_POINTS) + 3 + len(INPUT_POINTS) + 1
+TIME_UNIT = 1.0 / 30.0  # time offsets are given in 30 fps frames
+
+
+def window_features(image_xy: FloatArray, confidence: FloatArray, times: FloatArray) -> FloatArray:
+    """Network input (N, N_FEATURES, T) from windows of pixels (N, T, 18, 2), confidences
+    (N, T, 18) and times (N, T); the last frame of each window is the current one."""
+    hip_centre = image_xy[:, :, _HIPS].mean(axis=2)  # (N, T, 2)
+    torso = np.linalg.norm(image_xy[:, :, _SHOULDERS].mean(axis=2) - hip_centre, axis=-1)
+    scale = np.maximum(np.median(torso, axis=1), 1.0)[:, None, None, None]  # pixels
+    pose = (image_xy - hip_centre[:, -1:, None]) / scale
+    feet = image_xy[:, :, FOOT_POINTS]
+    track = (feet - feet[:, -1:]) / scale
+    height = (feet[..., 1].max(axis=2, keepdims=True) - feet[..., 1]) / scale[..., 0]
+    hip_track = (hip_centre - hip_centre[:, -1:]) / scale[..., 0]
+    depth_change = np.log(np.maximum(torso, 1.0) / scale[:, :, 0, 0])[..., None]  # ~ -log(depth ratio)
+    dt = (times - times[:, -1:])[..., None] / TIME_UNIT
+    n, t = image_xy.shape[:2]
+    features = np.concatenate(
+        (pose.reshape(n, t, -1), track.reshape(n, t, -1), height, hip_track, depth_change, confidence, dt),
+        axis=2,
+    )
+    return np.ascontiguousarray(features.transpose(0, 2, 1), dtype=np.float32)
+
+
+def causal_windows(n_frames: int) -> NDArray[np.intp]:
+    """(F, WINDOW) frame indices of each frame's window; the first frames repeat frame 0."""
+    return np.maximum(np.arange(n_frames)[:, None] + np.arange(1 - WINDOW, 1), 0)
+
+
+class ContactNet(nn.Module):
+    """Temporal convolutions over a 7-frame window, then one fully connected layer: 5 logits."""
+
+    def __init__(self, hidden: int = 64) -> None:
+        super().__init__()
+        self.hidden = hidden
+        self.temporal = nn.Sequential(
+            nn.Conv1d(N_FEATURES, hidden, 3), nn.ReLU(),
+            nn.Conv1d(hidden, hidden, 3), nn.ReLU(),
+            nn.Conv1d(hidden, hidden, 3), nn.ReLU(),
+        )
+        self.head = nn.Linear(hidden, len(STATE_NAMES))
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        """Logits (N, 5) from features (N, N_FEATURES, WINDOW)."""
+        return self.head(self.temporal(features).flatten(1))
+
+
+def load_model(path: Path = DEFAULT_WEIGHTS) -> ContactNet:
+    """The network with weights from ``path`` (a tensor-only file: no code runs on load)."""
+    try:
+        saved = torch.load(Path(path), map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ConfigError(f"contact weights not found: {path}") from None
+    except (RuntimeError, OSError, EOFError) as exc:
+        raise FormatError(f"{path}: not a contact-network weight file ({exc})") from exc
+    if not isinstance(saved, dict) or saved.get("n_features") != N_FEATURES or "state_dict" not in saved:
+        raise FormatError(f"{path}: weights for another network layout (expected {N_FEATURES} features)")
+    model = ContactNet(int(saved["hidden"]))
+    model.load_state_dict(saved["state_dict"])
+    return model.eval()
+
+
+def predict_sequence(model: ContactNet, image_xy: FloatArray, confidence: FloatArray, times: FloatArray) -> FloatArray:
+    """Probabilities (F, 5) for a whole sequence of pixels (F, 18, 2), confidences (F, 18),
+    times (F,), each frame from itself and its past only (as live)."""
+    windows = causal_windows(len(times))
+    features = window_features(image_xy[windows], confidence[windows], times[windows])
+    with torch.inference_mode():
+        return torch.sigmoid(model(torch.from_numpy(features))).numpy().astype(np.float64)
+
+
+class ContactDetector:
+    """Live Stage II: ``process`` one frame's keypoints, get its ``ContactState``."""
+
+    def __init__(self, weights_path: Path = DEFAULT_WEIGHTS, threshold: float = 0.5) -> None:
+        self.model = load_model(weights_path)
+        self.threshold = threshold
+        self._convention: str | None = None
+        self._index: NDArray[np.intp] = np.zeros(0, dtype=np.intp)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the buffered frames (a new shot or a new person)."""
+        self._xy = np.zeros((1, WINDOW, len(INPUT_POINTS), 2))
+        self._confidence = np.zeros((1, WINDOW, len(INPUT_POINTS)))
+        self._times = np.zeros((1, WINDOW))
+        self._count = 0
+
+    def _input_index(self, convention: str) -> NDArray[np.intp]:
+        if convention != self._convention:
+            keypoints = keypoint_set(convention)
+            by_point = {point: name for name, point in keypoints.points.items()}
+            missing = [p for p in INPUT_POINTS if p not in by_point]
+            if missing:
+                raise FormatError(f"keypoint set {convention!r} lacks {', '.join(missing)} for contact detection")
+            self._index = np.array([keypoints.index(by_point[p]) for p in INPUT_POINTS])
+            self._convention = convention
+        return self._index
+
+    def process(self, keypoints: Keypoints) -> ContactState:
+        """Contact and stationary probabilities of the newest frame."""
+        index = self._input_index(keypoints.convention)
+        if self._count and keypoints.t <= self._times[0, -1]:
+            raise FormatError(f"keypoints at t={keypoints.t} do not follow t={self._times[0, -1]}")
+        if self._count == 0:  # the first frame fills the whole window, as in training
+            self._xy[0] = keypoints.image_xy[index]
+            self._confidence[0] = keypoints.confidence[index]
+            self._times[0] = keypoints.t
+        else:
+            self._xy[0, :-1] = self._xy[0, 1:]
+            self._confidence[0, :-1] = self._confidence[0, 1:]
+            self._times[0, :-1] = self._times[0, 1:]
+            self._xy[0, -1] = keypoints.image_xy[index]
+            self._confidence[0, -1] = keypoints.confidence[index]
+            self._times[0, -1] = keypoints.t
+        self._count += 1
+        features = torch.from_numpy(window_features(self._xy, self._confidence, self._times))
+        with torch.inference_mode():
+            probabilities = torch.sigmoid(self.model(features))[0].numpy()
+        return ContactState(keypoints.t, probabilities.astype(np.float64), self.threshold)
