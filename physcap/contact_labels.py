@@ -3,22 +3,29 @@
 The paper labels a heel or forefoot as in contact when it moves slower than 5 cm/s and lies
 lower than the mean height of the clip's first ten frames plus 5 cm, and a pose as stationary
 when the root moves slower than a threshold phi_v. On the CMU clips (``../shared/data/mocap/
-cmu``, 120 fps) these rules, taken literally, fail in two ways (numbers measured on all 191
-clips, frames where a point stays within 1 cm of itself for 0.3 s, "planted"):
+cmu``, 120 fps) these rules, taken literally, fail in two ways (measured on all 191 clips, on
+"planted" frames, where a point stays within 1 cm of itself for 0.15 s either side):
 
-- a frame-to-frame speed is mostly marker jitter: on planted points its median is 3.8 cm/s
-  and 38 % of planted frames exceed 5 cm/s, so labels flicker several times a second;
+- a frame-to-frame speed is mostly marker jitter: on planted points its median is 3.0 cm/s
+  and 28 % of planted frames exceed 5 cm/s, so labels flicker many times a second;
 - 130 of the 191 clips start mid-stride, so the first ten frames are no floor reference.
 
 So the rules here are:
 
-- speed from a local quadratic fit over ``SPEED_WINDOW`` = 0.15 s (Savitzky-Golay first
-  derivative): on planted points its 99th percentile is 7.3 cm/s and 0.55 % exceed 8 cm/s;
+- speed is horizontal (sliding is; the height test bounds the vertical), from a local
+  quadratic fit over ``SPEED_WINDOW`` = 0.1 s (Savitzky-Golay first derivative, at least 5
+  frames): on planted points its 99th percentile is 7.4 cm/s and 0.7 % exceed 8 cm/s;
 - ``CONTACT_SPEED`` = 8 cm/s: above the smoothed jitter of planted feet, below a slide of
   10 cm/s, which must not count as contact (the physics stage pins contacts in place);
 - the floor reference of each point type (heel, forefoot) is the 10th percentile of its
   height over the clip's slow frames, the lower of the two feet (the clip's own contacts,
-  wherever they happen); ``HEIGHT_MARGIN`` = 5 cm above it, as in the paper;
+  wherever they happen); ``HEIGHT_MARGIN`` = 5 cm above it, as in the paper (planted points
+  lie within 3 cm of it 81-83 % of the time, within 5 cm 87-90 %);
+- a running stance is brief and the CMU toe joint rolls through it (0.1-0.4 m/s except for
+  a moment), so a contact whose speed reaches ``TOUCHDOWN_SPEED`` = 6 cm/s (a real stop; with
+  1 mm jitter a 10 cm/s slide dips that low on 0.6 % of its frames) is extended over the neighbouring low frames
+  while the point stays within ``ANCHOR_RADIUS`` = 3 cm of where it stopped and its speed
+  keeps rising away from the stop (landing and push-off);
 - contacts shorter than ``MIN_CONTACT`` = 0.05 s are dropped and gaps shorter than
   ``MIN_GAP`` = 0.1 s are filled: a real step lifts a foot for 0.3 s or more;
 - stationary when the root's speed, fitted over ``ROOT_WINDOW`` = 0.25 s, is under
@@ -42,11 +49,11 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 SPEED_WINDOW = 0.10  # s
-CONTACT_SPEED = 0.07  # m/s
+CONTACT_SPEED = 0.08  # m/s
 HEIGHT_MARGIN = 0.05  # m
 FLOOR_PERCENTILE = 10.0
 ANCHOR_RADIUS = 0.03  # m
-TOUCHDOWN_SPEED = 0.04  # m/s
+TOUCHDOWN_SPEED = 0.06  # m/s
 MIN_CONTACT = 0.05  # s
 MIN_GAP = 0.10  # s
 ROOT_WINDOW = 0.25  # s

@@ -44,8 +44,8 @@ class TrainConfig:
     """Everything that determines the shipped weights."""
 
     seed: int = 0
-    views_per_clip: int = 4
-    epochs: int = 6
+    views_per_clip: int = 8
+    epochs: int = 8
     batch: int = 512
     learning_rate: float = 3e-3
     hidden: int = 64

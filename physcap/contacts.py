@@ -20,6 +20,7 @@ in the image (so the camera's distance and focal length drop out):
 
 from __future__ import annotations
 
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -76,7 +77,7 @@ class ContactNet(nn.Module):
         super().__init__()
         self.hidden = hidden
         self.temporal = nn.Sequential(
-            nn.Conv1d(N_FEATURES, hidden, 3), nn.ReLU(),
+            nn.Conv1d(N_FEATURES, hidden, 3), nn.ReLU(), nn.Dropout(0.2),
             nn.Conv1d(hidden, hidden, 3), nn.ReLU(),
             nn.Conv1d(hidden, hidden, 3), nn.ReLU(),
         )
@@ -93,7 +94,7 @@ def load_model(path: Path = DEFAULT_WEIGHTS) -> ContactNet:
         saved = torch.load(Path(path), map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise ConfigError(f"contact weights not found: {path}") from None
-    except (RuntimeError, OSError, EOFError) as exc:
+    except (RuntimeError, OSError, EOFError, pickle.UnpicklingError) as exc:
         raise FormatError(f"{path}: not a contact-network weight file ({exc})") from exc
     if not isinstance(saved, dict) or saved.get("n_features") != N_FEATURES or "state_dict" not in saved:
         raise FormatError(f"{path}: weights for another network layout (expected {N_FEATURES} features)")
@@ -128,9 +129,11 @@ class ContactDetector:
         self._times = np.zeros((1, WINDOW))
         self._count = 0
 
-    def _input_index(self, convention: str) -> NDArray[np.intp]:
+    def _input_index(self, convention: str, n_keypoints: int) -> NDArray[np.intp]:
         if convention != self._convention:
             keypoints = keypoint_set(convention)
+            if n_keypoints != len(keypoints.names):
+                raise FormatError(f"{n_keypoints} keypoints given, set {convention!r} has {len(keypoints.names)}")
             by_point = {point: name for name, point in keypoints.points.items()}
             missing = [p for p in INPUT_POINTS if p not in by_point]
             if missing:
@@ -141,7 +144,7 @@ class ContactDetector:
 
     def process(self, keypoints: Keypoints) -> ContactState:
         """Contact and stationary probabilities of the newest frame."""
-        index = self._input_index(keypoints.convention)
+        index = self._input_index(keypoints.convention, keypoints.image_xy.shape[0])
         if self._count and keypoints.t <= self._times[0, -1]:
             raise FormatError(f"keypoints at t={keypoints.t} do not follow t={self._times[0, -1]}")
         if self._count == 0:  # the first frame fills the whole window, as in training

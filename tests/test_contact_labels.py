@@ -28,7 +28,7 @@ def test_planted_foot_with_millimetre_jitter_is_in_contact(fps: float) -> None:
 @pytest.mark.parametrize("fps", [25.0, 30.0, 60.0, 120.0])
 def test_foot_sliding_at_10_cm_per_second_is_not_in_contact(fps: float) -> None:
     t = np.arange(int(4 * fps)) / fps
-    for jitter, allowed in ((0.0, 0.0), (0.001, 0.01)):
+    for jitter, allowed in ((0.0, 0.0), (0.001, 0.02)):
         frames = 0
         for seed in range(10):
             points = standing_feet(len(t), np.random.default_rng(seed), jitter)

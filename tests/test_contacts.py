@@ -1,0 +1,109 @@
+"""Stage II network: shipped weights, live stage equals batch, accuracy on a held-out clip,
+seeded training, the CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import CMU
+
+from physcap import contact_training as ct
+from physcap.contact_data import INPUT_POINTS, load_views
+from physcap.contacts import DEFAULT_WEIGHTS, ContactDetector, load_model, predict_sequence
+from physcap.conventions import MEDIAPIPE_33
+from physcap.errors import ConfigError, FormatError
+from physcap.records import Keypoints
+
+
+@pytest.fixture(scope="module")
+def walk_views(tmp_path_factory):
+    """The held-out subjects' walks, each seen by the evaluation's two seeded cameras."""
+    folder = tmp_path_factory.mktemp("walks")
+    for name in ("02_01.bvh", "02_02.bvh", "09_12.bvh", "49_01.bvh"):
+        (folder / name).symlink_to(CMU / name)
+    return load_views(folder, ct.EVAL_VIEWS, ct.EVAL_SEED)
+
+
+@pytest.fixture(scope="module")
+def walk_view(walk_views):
+    return next(v for v in walk_views if v.clip == "02_01")
+
+
+def mediapipe_frames(view) -> list[Keypoints]:
+    index = [MEDIAPIPE_33.index(next(k for k, p in MEDIAPIPE_33.points.items() if p == point)) for point in INPUT_POINTS]
+    frames = []
+    for xy, confidence, t in zip(view.image_xy, view.confidence, view.times):
+        full_xy, full_conf = np.zeros((33, 2)), np.zeros(33)
+        full_xy[index], full_conf[index] = xy, confidence
+        frames.append(Keypoints(float(t), "mediapipe33", full_xy, np.zeros((33, 3)), full_conf, view.image_size))
+    return frames
+
+
+def test_shipped_weights_are_small_and_load_without_code() -> None:
+    assert DEFAULT_WEIGHTS.stat().st_size <= 5 * 2**20
+    saved = torch.load(DEFAULT_WEIGHTS, weights_only=True)
+    assert saved["held_out"] == sorted(ct.HELD_OUT)
+    assert isinstance(load_model(), torch.nn.Module)
+
+
+def test_live_stage_matches_the_batch_function_and_resets(walk_view) -> None:
+    detector = ContactDetector()
+    frames = mediapipe_frames(walk_view)
+    live = np.array([detector.process(k).probabilities for k in frames])
+    batch = predict_sequence(detector.model, walk_view.image_xy, walk_view.confidence, walk_view.times)
+    np.testing.assert_allclose(live, batch, atol=1e-5)
+    detector.reset()
+    np.testing.assert_allclose(detector.process(frames[0]).probabilities, batch[0], atol=1e-5)
+    with pytest.raises(FormatError, match="do not follow"):
+        detector.process(frames[0])
+
+
+def test_held_out_walks_are_detected_better_than_the_baseline(walk_views) -> None:
+    scores = ct.evaluate(walk_views, load_model(), ct.load_baseline(DEFAULT_WEIGHTS))["all"]
+    for flag in ("l_heel", "l_forefoot", "r_heel", "r_forefoot"):
+        network, baseline = scores["network"]["+-2"][flag]["f1"], scores["baseline"]["+-2"][flag]["f1"]
+        # A regression floor for the shipped weights, not the targets (benchmarks/contacts.py scores those).
+        assert network > 0.75 and network > baseline, (flag, network, baseline)
+
+
+def test_bad_inputs_raise(tmp_path: Path) -> None:
+    detector = ContactDetector()
+    keypoints = Keypoints(0.0, "physcap", np.zeros((3, 2)), np.zeros((3, 3)), np.ones(3), (640, 480))
+    with pytest.raises(FormatError):
+        detector.process(keypoints)
+    with pytest.raises(ConfigError, match="not found"):
+        ContactDetector(tmp_path / "missing.pt")
+    (tmp_path / "bad.pt").write_bytes(b"not a weight file")
+    with pytest.raises(FormatError, match="not a contact-network"):
+        ContactDetector(tmp_path / "bad.pt")
+
+
+def test_training_is_seeded(tmp_path: Path) -> None:
+    for name in ("16_15.bvh", "16_35.bvh"):
+        (tmp_path / name).symlink_to(CMU / name)
+    config = ct.TrainConfig(views_per_clip=1, epochs=1, hidden=8)
+    first, second = (ct.train(tmp_path, config)[0].state_dict() for _ in range(2))
+    assert all(torch.equal(first[k], second[k]) for k in first)
+
+
+def test_eval_command_prints_json(tmp_path: Path) -> None:
+    (tmp_path / "02_01.bvh").symlink_to(CMU / "02_01.bvh")
+    result = subprocess.run(
+        [sys.executable, "-m", "physcap", "contacts", "eval", "--mocap", str(tmp_path), "--json"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert result.returncode == 0, result.stderr
+    scores = json.loads(result.stdout)
+    assert set(scores["all"]) == {"network", "baseline"}
+    assert set(scores["all"]["network"]) == {"+-0", "+-1", "+-2"}
+    empty = subprocess.run(
+        [sys.executable, "-m", "physcap", "contacts", "eval", "--mocap", str(tmp_path / "none")],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert empty.returncode == 2 and "no BVH clips" in empty.stderr
