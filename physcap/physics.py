@@ -1,0 +1,418 @@
+"""Stage III: physics-based pose optimisation (paper Sec. 3 and 4.3).
+
+Per input frame, ``PhysicsOptimiser.process`` runs:
+
+1. pose correction: while the subject is stationary and the centre of gravity projects
+   outside the base of support, the kinematic pose is turned upright about the horizontal
+   axis (accumulating steps of theta/10), then its knees and hips are straightened the same way;
+2. ``n`` times (``n * step = 1 / fps``; 4 x 0.01 s at 25 fps):
+   (a) PD desired accelerations (Eq. 5) towards the kinematic pose, sampled at the step's time
+       on the line between the previous and the current input frame (causal: no future frame,
+       so the output does not lag);
+   (b) contact states (Eq. 6): the Stage II flag and a height under psi, or the contact sphere
+       touching the floor (or about to, within the step);
+   (c) ground reaction forces (Eq. 7): least squares on the root rows of the equation of
+       motion, one force per contact point inside its linearised friction cone (piqp);
+   (d) the QP of Eq. 10 over qddot, with tau = M qddot + c - J^T lambda eliminated:
+       ``|qddot - qddot_des|^2 + tau^T W tau`` under the contact velocity constraints on the
+       next step's velocity (normal >= 0, or positive to lift a point out of the floor;
+       |tangential| <= sigma). Without contact it is solved in closed form; with contacts it
+       is condensed onto the constraint rows (Cholesky of the 43 x 43 Hessian, then a box QP
+       of at most 12 variables in piqp);
+   (e) semi-implicit Euler (Eq. 1).
+
+Measured on the development machine (2 cores): the condensed solve costs about 55 us where a
+dense 43-variable piqp solve costs 115 us; a whole frame (4 steps) about 1 ms.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+import piqp
+import pinocchio as pin
+import scipy.linalg
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from .character import Character
+from .errors import ConfigError, SolverError
+from .records import CONTACT_NAMES, N_Q, ContactState, KinematicPose, PhysicsPose
+
+FloatArray = NDArray[np.float64]
+logger = logging.getLogger(__name__)
+
+GRAVITY = 9.81
+_N_CONTACTS = len(CONTACT_NAMES)
+
+
+@dataclass(frozen=True, slots=True)
+class PhysicsConfig:
+    """Stage III settings; the defaults are the paper's where it gives them (Sec. 4.1)."""
+
+    joint_kp: float = 300.0  # PD gains of the 37 joint angles, 1/s^2 and 1/s
+    joint_kd: float = 20.0
+    root_angular_kp: float = 340.0  # root orientation
+    root_angular_kd: float = 30.0
+    root_linear_kp: float = 1000.0  # root position
+    root_linear_kd: float = 80.0
+    friction: float = 0.8  # mu; the pyramid's half-width is mu / sqrt(2) (inner approximation)
+    contact_height: float = 0.1  # psi, m: a flagged contact point counts only below this height
+    tangential_speed: float = 0.05  # sigma, m/s: sliding allowed to a point in contact
+    step: float = 0.01  # phi at 25 fps, s; at other rates n = round(1 / (fps * step)) steps of 1 / (fps * n)
+    # Eq. 5's feed-forward qddot_kin is a causal second difference of the input: one frame
+    # late and the noisiest term. Measured on the bench it raised e_smooth by a fifth, so it
+    # is scaled by this gain (1 = the paper's Eq. 5); qdot_kin is always fed forward.
+    kinematic_acceleration_gain: float = 0.0
+    acceleration_weight: float = 1.0  # weight of |qddot - qddot_des|^2
+    joint_torque_weight: float = 1e-4  # weight of |tau_joints|^2, (rad/s^2 / N m)^2
+    root_wrench_weight: float = 1e-4  # weight of the residual root force and torque |tau_root|^2
+    force_regularisation: float = 1e-4  # ridge on |lambda|^2 in Eq. 7 (spreads load over the points)
+    # Eq. 7's rows: the vertical force row has weight 1. Horizontal demands are friction-limited
+    # and mostly come from Stage I's depth jitter; weighted fully, the pyramid meets them by
+    # inflating normal forces (measured: 1.35 body weights standing still instead of 0.95).
+    grf_horizontal_weight: float = 0.3
+    grf_torque_weight: float = 1.0  # the torque rows (N m)
+    penetration_recovery: float = 0.5  # share of a point's depth below the floor undone per step
+    support_margin: float = 0.05  # m; contact points lie on the feet's centre line, the soles are wider
+    correction_rate: float = 0.1  # each correction step adds this share of the remaining angle
+    upright_tolerance_deg: float = 3.0  # below this spine tilt, knees and hips are straightened instead
+    max_root_deviation: float = 1.0  # m from the kinematic root: beyond it the state has diverged
+
+    def __post_init__(self) -> None:
+        for name in self.__dataclass_fields__:
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0.0):
+                raise ConfigError(f"physics setting {name} must be a finite non-negative number, got {value}")
+        for name in ("step", "acceleration_weight", "max_root_deviation"):
+            if getattr(self, name) <= 0.0:
+                raise ConfigError(f"physics setting {name} must be positive, got {getattr(self, name)}")
+        if self.correction_rate > 1.0 or self.penetration_recovery > 1.0:
+            raise ConfigError("correction_rate and penetration_recovery must lie in [0, 1]")
+
+
+@dataclass(slots=True)
+class PhysicsReport:
+    """What happened over a run: frames, frames whose pose was corrected, fallbacks by reason."""
+
+    frames: int = 0
+    corrected_frames: int = 0
+    fallbacks: Counter[str] = field(default_factory=Counter)
+
+    @property
+    def fallback_frames(self) -> int:
+        return sum(self.fallbacks.values())
+
+
+class _BoxQP:
+    """piqp solvers for ``min 1/2 x^T P x + c^T x`` over boxes, one per size, reused (warm)."""
+
+    def __init__(self) -> None:
+        self._solvers: dict[int, piqp.DenseSolver] = {}
+
+    def solve(self, P: FloatArray, c: FloatArray, lower: FloatArray, upper: FloatArray,
+              G: FloatArray | None = None) -> FloatArray | None:
+        """The minimiser, or None when piqp does not report it solved. ``G x <= 0`` if given."""
+        n = c.shape[0]
+        solver = self._solvers.get(n)
+        if solver is None:
+            solver = piqp.DenseSolver()
+            solver.settings.verbose = False
+            h_u = None if G is None else np.zeros(G.shape[0])
+            solver.setup(P, c, None, None, G, None, h_u, lower, upper)
+            self._solvers[n] = solver
+        else:
+            solver.update(P=P, c=c, x_l=lower, x_u=upper)
+        if solver.solve() != piqp.PIQP_SOLVED:
+            return None
+        return solver.result.x
+
+
+def _friction_pyramid(n_points: int, mu_bar: float) -> FloatArray:
+    """Rows G with ``G lambda <= 0`` iff every 3D force lies in its pyramid (floor normal +z)."""
+    G = np.zeros((4 * n_points, 3 * n_points), order="F")
+    block = np.array([[1.0, 0.0, -mu_bar], [-1.0, 0.0, -mu_bar], [0.0, 1.0, -mu_bar], [0.0, -1.0, -mu_bar]])
+    for j in range(n_points):
+        G[4 * j:4 * j + 4, 3 * j:3 * j + 3] = block
+    return G
+
+
+def _distance_outside(point: FloatArray, vertices: FloatArray) -> float:
+    """Distance (m) from a 2D point to the convex hull of a few 2D vertices; 0 inside."""
+    hull = _convex_hull(vertices)
+    if len(hull) >= 3 and all(
+        (b[0] - a[0]) * (point[1] - a[1]) - (b[1] - a[1]) * (point[0] - a[0]) >= 0.0
+        for a, b in zip(hull, np.roll(hull, -1, axis=0))
+    ):
+        return 0.0
+    if len(hull) == 1:
+        return float(np.linalg.norm(point - hull[0]))
+    best = np.inf
+    for a, b in zip(hull, np.roll(hull, -1, axis=0)):
+        ab = b - a
+        s = np.clip(np.dot(point - a, ab) / max(np.dot(ab, ab), 1e-12), 0.0, 1.0)
+        best = min(best, float(np.linalg.norm(point - (a + s * ab))))
+    return best
+
+
+def _convex_hull(points: FloatArray) -> FloatArray:
+    """Counter-clockwise convex hull of 2D points (monotone chain)."""
+    pts = sorted({(float(x), float(y)) for x, y in points})
+    if len(pts) <= 2:
+        return np.array(pts)
+
+    def half(sequence: list[tuple[float, float]]) -> list[tuple[float, float]]:
+        chain: list[tuple[float, float]] = []
+        for p in sequence:
+            while len(chain) >= 2 and (
+                (chain[-1][0] - chain[-2][0]) * (p[1] - chain[-2][1])
+                - (chain[-1][1] - chain[-2][1]) * (p[0] - chain[-2][0])
+            ) <= 0.0:
+                chain.pop()
+            chain.append(p)
+        return chain
+
+    lower, upper = half(pts), half(pts[::-1])
+    return np.array(lower[:-1] + upper[:-1])
+
+
+class PhysicsOptimiser:
+    """Stage III as a stage: ``process(pose, contacts) -> PhysicsPose`` per frame, ``reset()``.
+
+    The instance owns its state (the simulated ``q``, ``qdot``, the previous kinematic input
+    and the correction accumulators) and uses the character's Pinocchio model and data
+    directly; give each thread its own character and optimiser.
+    """
+
+    def __init__(self, character: Character, fps: float, config: PhysicsConfig | None = None) -> None:
+        if not (np.isfinite(fps) and fps > 0.0):
+            raise ConfigError(f"frame rate must be positive, got {fps}")
+        self.character = character
+        self.config = config if config is not None else PhysicsConfig()
+        cfg = self.config
+        self.fps = float(fps)
+        self.n_steps = max(1, round(1.0 / (self.fps * cfg.step)))
+        self.dt = 1.0 / (self.fps * self.n_steps)
+        self.body_weight = character.mass * GRAVITY
+        self._model, self._data = character.model, character.data
+        self._contact_ids = character.point_frame_ids(CONTACT_NAMES)
+        self._radius = character.contact_radius
+        self._kp = np.full(N_Q, cfg.joint_kp)
+        self._kd = np.full(N_Q, cfg.joint_kd)
+        self._kp[:3], self._kd[:3] = cfg.root_linear_kp, cfg.root_linear_kd
+        self._kp[3:6], self._kd[3:6] = cfg.root_angular_kp, cfg.root_angular_kd
+        self._tau_weight = np.full(N_Q, cfg.joint_torque_weight / cfg.acceleration_weight)
+        self._tau_weight[:6] = cfg.root_wrench_weight / cfg.acceleration_weight
+        self._root_row_weights = np.array([cfg.grf_horizontal_weight, cfg.grf_horizontal_weight, 1.0,
+                                           cfg.grf_torque_weight, cfg.grf_torque_weight, cfg.grf_torque_weight])
+        self._mu_bar = cfg.friction / np.sqrt(2.0)
+        self._pyramids = {k: _friction_pyramid(k, self._mu_bar) for k in range(1, _N_CONTACTS + 1)}
+        self._grf_qp = _BoxQP()
+        self._contact_qp = _BoxQP()
+        self._lower_triangle = np.tril_indices(N_Q, -1)
+        self._identity = np.eye(N_Q)
+        self._neck, self._pelvis = character.point_frame_ids(("neck", "pelvis"))
+        self._knees = [character.dof_index(f"{s}_knee_flexion") for s in "lr"]
+        self._hips = [character.dof_index(f"{s}_hip_flexion") for s in "lr"]
+        self._logged: set[str] = set()
+        self.report = PhysicsReport()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the motion so far (a new clip or a lost track)."""
+        self._q: FloatArray | None = None
+        self._qdot = np.zeros(N_Q)
+        self._q_kin_prev = np.zeros(N_Q)
+        self._qdot_kin_prev = np.zeros(N_Q)
+        self._tilt = np.zeros(3)  # accumulated upright correction, rotation vector (rad)
+        self._straighten = np.zeros(4)  # accumulated knee (l, r) and hip (l, r) straightening, rad
+        self.report = PhysicsReport()
+
+    # -- per frame ------------------------------------------------------------------------------
+
+    def process(self, pose: KinematicPose, contacts: ContactState) -> PhysicsPose:
+        """The physically plausible pose for one frame of Stage I and Stage II results."""
+        self.report.frames += 1
+        q_kin = np.array(pose.q)
+        first = self._q is None
+        if not first:  # unwrap the root yaw and roll so differences never jump by 2 pi
+            q_kin[3:6] = self._q_kin_prev[3:6] + _wrap(q_kin[3:6] - self._q_kin_prev[3:6])
+        q_kin = self._correct_pose(q_kin, contacts)
+        if first:  # the state starts at the first pose; its velocity is known one frame later
+            self._q, self._q_kin_prev = q_kin.copy(), q_kin.copy()
+        qdot_kin = (q_kin - self._q_kin_prev) * self.fps
+        if self.report.frames == 2:
+            self._qdot = qdot_kin.copy()
+            self._qdot_kin_prev = qdot_kin
+        qddot_kin = (qdot_kin - self._qdot_kin_prev) * self.fps
+        try:
+            result = self._simulate(q_kin, qdot_kin, qddot_kin, contacts.contacts)
+        except SolverError as error:
+            result = self._fall_back(q_kin, qdot_kin, str(error), pose.t)
+        self._q_kin_prev, self._qdot_kin_prev = q_kin, qdot_kin
+        q, qdot, used, forces, wrench, status = result
+        return PhysicsPose(pose.t, q, qdot, used, forces, wrench, status)
+
+    def _fall_back(self, q_kin: FloatArray, qdot_kin: FloatArray, reason: str, t: float) -> tuple:
+        """Use the kinematic pose for this frame: log the first time per reason, count it."""
+        self.report.fallbacks[reason] += 1
+        if reason not in self._logged:
+            self._logged.add(reason)
+            logger.warning("physics fell back to the kinematic pose at t=%.3fs: %s "
+                           "(further occurrences are counted in the report)", t, reason)
+        self._q, self._qdot = q_kin.copy(), qdot_kin.copy()
+        return (q_kin, qdot_kin, np.zeros(_N_CONTACTS, bool), np.zeros((_N_CONTACTS, 3)), np.zeros(6),
+                f"fallback: {reason}")
+
+    def _simulate(self, q_kin: FloatArray, qdot_kin: FloatArray, qddot_kin: FloatArray,
+                  flags: NDArray[np.bool_]) -> tuple:
+        """Steps (a)-(e) ``n`` times from the current state; raises SolverError on failure."""
+        q, qdot = self._q.copy(), self._qdot.copy()
+        q_from = self._q_kin_prev
+        forces = np.zeros((_N_CONTACTS, 3))
+        wrench = np.zeros(6)
+        used = np.zeros(_N_CONTACTS, bool)
+        feed_forward = self.config.kinematic_acceleration_gain * qddot_kin
+        for i in range(self.n_steps):
+            alpha = i / self.n_steps  # the reference at the step's start time, where q and qdot are
+            q_ref = q_from + alpha * (q_kin - q_from)
+            qddot_des = feed_forward + self._kp * (q_ref - q) + self._kd * (qdot_kin - qdot)
+            qddot, lam, tau, in_contact = self._step(q, qdot, qddot_des, flags)
+            used |= in_contact
+            qdot += self.dt * qddot
+            q += self.dt * qdot
+            forces += lam
+            wrench += tau[:6]
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
+            raise SolverError("the simulated state is not finite")
+        if np.linalg.norm(q[:3] - q_kin[:3]) > self.config.max_root_deviation:
+            raise SolverError(f"the simulated root drifted over {self.config.max_root_deviation} m "
+                              "from the kinematic one")
+        self._q, self._qdot = q, qdot
+        return q.copy(), qdot.copy(), used, forces / self.n_steps, wrench / self.n_steps, "ok"
+
+    def _step(self, q: FloatArray, qdot: FloatArray, qddot_des: FloatArray,
+              flags: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]:
+        """One step: contacts, forces and the accelerations' QP; returns qddot, lambda (4, 3), tau, contacts."""
+        model, data, cfg, dt = self._model, self._data, self.config, self.dt
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        J = np.array([pin.getFrameJacobian(model, data, i, pin.LOCAL_WORLD_ALIGNED)[:3] for i in self._contact_ids])
+        heights = np.array([data.oMf[i].translation[2] for i in self._contact_ids]) - self._radius
+        velocity = J @ qdot  # (4, 3) contact point velocities
+        touching = heights + dt * np.minimum(velocity[:, 2], 0.0) <= 0.0
+        in_contact = (flags & (heights < cfg.contact_height)) | touching
+        M = pin.crba(model, data, q)
+        M[self._lower_triangle] = M.T[self._lower_triangle]
+        c = pin.nonLinearEffects(model, data, q, qdot)
+        lam = np.zeros((_N_CONTACTS, 3))
+        h = c.copy()  # tau = M qddot + h, h = c - J^T lambda
+        k = int(np.count_nonzero(in_contact))
+        if k:
+            Jc = J[in_contact].reshape(3 * k, N_Q)
+            lam[in_contact] = self._ground_forces(Jc, M[:6] @ qddot_des + c[:6]).reshape(k, 3)
+            h -= Jc.T @ lam[in_contact].ravel()
+        MW = M * self._tau_weight
+        H = MW @ M
+        H += self._identity
+        factor = scipy.linalg.cho_factor(H, lower=True, check_finite=False)
+        qddot = scipy.linalg.cho_solve(factor, qddot_des - MW @ h, check_finite=False)
+        if k:
+            qddot = self._constrain_contacts(factor, qddot, Jc, velocity[in_contact], heights[in_contact])
+        tau = M @ qddot + h
+        return qddot, lam, tau, in_contact
+
+    def _ground_forces(self, Jc: FloatArray, root_rows: FloatArray) -> FloatArray:
+        """Eq. 7: forces (3k,) whose root wrench best matches ``M_1 qddot_des + c_1`` in their cones."""
+        A = Jc[:, :6].T * self._root_row_weights[:, None]  # (6, 3k): J_1^T, rows weighted
+        P = np.asfortranarray(A.T @ A + self.config.force_regularisation * np.eye(A.shape[1]))
+        unbounded = np.full(A.shape[1], np.inf)
+        b = root_rows * self._root_row_weights
+        lam = self._grf_qp.solve(P, -(A.T @ b), -unbounded, unbounded, self._pyramids[A.shape[1] // 3])
+        if lam is None:
+            raise SolverError("the ground reaction force QP (Eq. 7) did not converge")
+        return lam
+
+    def _constrain_contacts(self, factor: tuple, qddot_free: FloatArray, Jc: FloatArray,
+                            velocity: FloatArray, heights: FloatArray) -> FloatArray:
+        """Eq. 10's contact constraints on the next step's velocity, condensed onto their rows.
+
+        With A = Jc and Y = H^-1 A^T, S = A Y, every qddot = qddot_free + Y S^-1 (v - v_free)
+        is optimal for given constraint values v = A qddot, at cost 1/2 (v - v_free)^T S^-1
+        (v - v_free): the QP reduces to that box QP over v (at most 12 variables).
+        """
+        cfg, dt = self.config, self.dt
+        k = heights.shape[0]
+        lower_speed = np.empty((k, 3))
+        upper_speed = np.empty((k, 3))
+        lower_speed[:, :2], upper_speed[:, :2] = -cfg.tangential_speed, cfg.tangential_speed
+        # Above the floor: do not cross it within the step; below: come back up by a share of the depth.
+        lower_speed[:, 2] = np.where(heights >= 0.0, -heights, -cfg.penetration_recovery * heights) / dt
+        upper_speed[:, 2] = np.inf
+        lower = ((lower_speed - velocity) / dt).ravel()
+        upper = ((upper_speed - velocity) / dt).ravel()
+        v_free = Jc @ qddot_free
+        if np.all(v_free >= lower) and np.all(v_free <= upper):
+            return qddot_free
+        Y = scipy.linalg.cho_solve(factor, Jc.T, check_finite=False)
+        S = Jc @ Y
+        # A foot's heel and forefoot points lie on one rigid body, so their velocities along
+        # the line joining them are equal and S is singular. The ridge makes that direction
+        # costly rather than impossible; Y maps it to zero, so the solution is unchanged.
+        S[np.diag_indices_from(S)] += 1e-6 * np.trace(S) / S.shape[0]
+        P = np.linalg.inv(S)
+        P = np.asfortranarray(0.5 * (P + P.T))
+        v = self._contact_qp.solve(P, -(P @ v_free), lower, upper)
+        if v is None:
+            raise SolverError("the contact-constrained QP (Eq. 10) did not converge")
+        return qddot_free + Y @ (P @ (v - v_free))
+
+    # -- pose correction ------------------------------------------------------------------------
+
+    def _correct_pose(self, q_kin: FloatArray, contacts: ContactState) -> FloatArray:
+        """Step 1: turn a stationary, unbalanced pose upright, then straighten its legs."""
+        cfg = self.config
+        if not contacts.stationary:
+            self._tilt *= 1.0 - cfg.correction_rate  # fade the correction out instead of jumping back
+            self._straighten *= 1.0 - cfg.correction_rate
+            return self._apply_correction(q_kin) if np.any(self._tilt) or np.any(self._straighten) else q_kin
+        q = self._apply_correction(q_kin)
+        support, com = self._support(q, contacts.contacts)
+        if support is None or _distance_outside(com[:2], support[:, :2]) <= cfg.support_margin:
+            return q
+        self.report.corrected_frames += 1
+        spine = self._data.oMf[self._neck].translation - self._data.oMf[self._pelvis].translation
+        theta = float(np.arctan2(np.linalg.norm(spine[:2]), spine[2]))
+        if np.degrees(theta) > cfg.upright_tolerance_deg:
+            axis = np.cross(spine, [0.0, 0.0, 1.0])
+            self._tilt += cfg.correction_rate * theta * axis / np.linalg.norm(axis)
+        else:
+            bent = np.maximum(q[self._knees + self._hips], 0.0)
+            self._straighten += cfg.correction_rate * bent
+        return self._apply_correction(q_kin)
+
+    def _support(self, q: FloatArray, flags: NDArray[np.bool_]) -> tuple[FloatArray | None, FloatArray]:
+        """Contact points forming the base of support (None if no point qualifies) and the CoM."""
+        com = pin.centerOfMass(self._model, self._data, q, False).copy()
+        pin.updateFramePlacements(self._model, self._data)
+        points = np.array([self._data.oMf[i].translation for i in self._contact_ids])
+        points[:, 2] -= self._radius
+        support = (flags & (points[:, 2] < self.config.contact_height)) | (points[:, 2] <= 0.0)
+        return (points[support] if np.any(support) else None), com
+
+    def _apply_correction(self, q_kin: FloatArray) -> FloatArray:
+        """``q_kin`` turned about its root by the accumulated tilt, knees and hips straightened."""
+        q = q_kin.copy()
+        q[self._knees + self._hips] -= np.minimum(self._straighten, np.maximum(q[self._knees + self._hips], 0.0))
+        if np.any(self._tilt):
+            turned = (Rotation.from_rotvec(self._tilt) * Rotation.from_euler("ZYX", q[3:6])).as_euler("ZYX")
+            q[3:6] = q_kin[3:6] + _wrap(turned - q_kin[3:6])
+        return q
+
+
+def _wrap(angles: FloatArray) -> FloatArray:
+    """Angles mapped to [-pi, pi)."""
+    return (angles + np.pi) % (2.0 * np.pi) - np.pi

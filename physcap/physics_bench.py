@@ -1,0 +1,408 @@
+"""The Stage III plausibility benchmark: real mocap in, a Stage-I-like input, Stage III out.
+
+For each BVH clip:
+
+1. ground truth: the mocap's points (``physcap.mocap.load_points``), resampled to 25 fps;
+   a character sized from them (``BodyDimensions.from_joint_positions``, 70 kg) and fitted per
+   frame (``physcap.ik``, warm-started). The floor is calibrated as the paper does before
+   tracking: the 10th percentile of the per-frame lowest contact point becomes z = 0.
+2. a kinematic input with Stage I's kinds of error (``ErrorModel``): per-joint noise
+   correlated over time, root depth jitter along a virtual camera's axis, a floor offset, a
+   lean towards the camera and occasional dropped frames (the last pose held). The noisy
+   points are fitted with the same IK (Stage I's E_IK), and projected into the virtual camera
+   for Stage II's 2D input.
+3. contact flags from a pluggable ``ContactSource``; until Stage II's network is merged the
+   default is ``kinematic_stand_in_contacts``, which looks only at the noisy input.
+4. Stage III (``PhysicsOptimiser``), timed on its own.
+5. the metrics of the input and of the output against the ground truth, side by side.
+"""
+
+from __future__ import annotations
+
+import time
+import zlib
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from . import metrics
+from .body import BodyDimensions
+from .character import Character
+from .errors import ConfigError
+from .ik import PointTargets, initial_root, solve_lm
+from .mocap import MocapPoints, load_points
+from .physics import PhysicsConfig, PhysicsOptimiser
+from .records import CONTACT_NAMES, ContactState, KinematicPose
+
+FloatArray = NDArray[np.float64]
+
+BENCH_FPS = 25.0
+# The 17 joints scored by MPJPE and friends (a Human3.6M-like set of the character's points).
+METRIC_JOINTS: tuple[str, ...] = (
+    "pelvis", "l_hip", "l_knee", "l_ankle", "r_hip", "r_knee", "r_ankle", "lumbar", "thoracic",
+    "neck", "head_top", "l_shoulder", "l_elbow", "l_wrist", "r_shoulder", "r_elbow", "r_wrist",
+)
+# Default clips of ../shared/data/mocap/cmu and their kind of motion (INDEX.tsv descriptions).
+DEFAULT_CLIPS: dict[str, str] = {
+    "02_01": "walking", "16_15": "walking", "16_33": "walking",
+    "09_01": "running", "16_35": "running",
+    "16_01": "jumping", "16_05": "jumping", "49_02": "jumping",
+    "14_37": "standing", "49_18": "standing",
+    "05_02": "dancing", "05_11": "dancing",
+}
+# Ground-truth contact labels (the paper's rule, Sec. 4.2, with the floor calibrated at z = 0).
+GT_CONTACT_HEIGHT = 0.05  # m
+GT_CONTACT_SPEED = 0.2  # m/s at 25 fps (the paper's 5 cm/s is below the fitted mocap's own jitter)
+STANDING_ROOT_SPEED = 0.05  # m/s: ground truth standing still
+
+
+@dataclass(frozen=True, slots=True)
+class ErrorModel:
+    """Stage-I-like errors added to the ground truth (per clip, seeded by the clip's name).
+
+    Noise processes are AR(1) at 25 fps: ``x_t = rho x_(t-1) + sqrt(1 - rho^2) sigma e_t``.
+    """
+
+    joint_noise: float = 0.015  # m, std of each joint's slow error, per axis
+    joint_noise_correlation: float = 0.9  # rho per frame (0.4 s correlation time)
+    joint_jitter: float = 0.005  # m, std of each joint's frame-to-frame jitter, per axis (white)
+    depth_jitter: float = 0.025  # m, std of the whole body's shift along the camera axis
+    depth_jitter_correlation: float = 0.3  # mostly frame-to-frame, as monocular depth is
+    max_floor_offset: float = 0.03  # m; each clip's input floor is off by U(-max, max)
+    lean_deg: float = 6.0  # towards the camera, about the pelvis (monocular depth ambiguity)
+    drop_probability: float = 0.02  # chance per frame that a dropout of 1-3 held frames starts
+    camera_distance: float = 4.0  # m, horizontal, from the clip's mean root position
+    camera_height: float = 1.5  # m
+    focal_px: float = 1000.0  # virtual camera, 1280 x 720 pixels
+    image_size: tuple[int, int] = (1280, 720)
+
+
+@dataclass(frozen=True, slots=True)
+class VirtualCamera:
+    """A pinhole camera: ``R_world_camera`` (OpenCV axes in world) and ``position`` (world)."""
+
+    R_world_camera: FloatArray
+    position: FloatArray
+    focal_px: float
+    image_size: tuple[int, int]
+
+    @property
+    def axis(self) -> FloatArray:
+        """The optical axis (camera z) in the world."""
+        return self.R_world_camera[:, 2]
+
+    def project(self, points: FloatArray) -> FloatArray:
+        """(..., 2) pixel coordinates of world points (..., 3)."""
+        p = (points - self.position) @ self.R_world_camera
+        centre = np.array(self.image_size, dtype=np.float64) / 2.0
+        return self.focal_px * p[..., :2] / np.maximum(p[..., 2:3], 1e-6) + centre
+
+
+@dataclass(frozen=True)
+class BenchClip:
+    """One prepared clip: ground truth, the kinematic input and what Stage II gets."""
+
+    name: str
+    category: str
+    character: Character
+    times: FloatArray  # (F,) s at BENCH_FPS
+    gt_q: FloatArray  # (F, 43)
+    gt_contacts: NDArray[np.bool_]  # (F, 4) labels, CONTACT_NAMES
+    inputs: tuple[KinematicPose, ...]  # Stage I-like poses, 2D keypoints of the character's points
+    camera: VirtualCamera
+
+
+ContactSource = Callable[[BenchClip], Sequence[ContactState]]
+
+
+@dataclass
+class ClipResult:
+    """Metrics of one clip: ``input`` and ``output`` (and ``truth``) rows of name -> value."""
+
+    name: str
+    category: str
+    frames: int
+    fps: float  # Stage III frames per second
+    truth: dict[str, float]
+    input: dict[str, float]
+    output: dict[str, float]
+    fallbacks: int
+    corrected_frames: int
+    contact_accuracy: float  # the contact source's flags against the ground-truth labels
+    forces: dict[str, float] = field(default_factory=dict)
+
+
+def resample(points: MocapPoints, fps: float) -> tuple[FloatArray, FloatArray]:
+    """Times (F,) and positions (F, P, 3) linearly interpolated at ``fps``."""
+    times = np.arange(points.times[0], points.times[-1] + 1e-9, 1.0 / fps)
+    flat = points.positions.reshape(points.positions.shape[0], -1)
+    out = np.stack([np.interp(times, points.times, column) for column in flat.T], axis=1)
+    return times, out.reshape(times.shape[0], *points.positions.shape[1:])
+
+
+def fit_sequence(character: Character, names: Sequence[str], positions: FloatArray) -> FloatArray:
+    """(F, 43) configurations fitted frame by frame to (F, P, 3) point targets, warm-started."""
+    block = PointTargets(character, names)
+    qs = np.zeros((positions.shape[0], character.model.nq))
+    q = initial_root(character, dict(zip(names, positions[0])))
+    for f, targets in enumerate(positions):
+        block.set(targets)
+        q, _ = solve_lm(q, block, character.q_lower, character.q_upper)
+        qs[f] = q
+    return qs
+
+
+def contact_points(character: Character, qs: FloatArray) -> FloatArray:
+    """(F, 4, 3) contact points of configurations (F, 43)."""
+    return np.array([character.contact_points(q) for q in qs])
+
+
+def joint_positions(character: Character, qs: FloatArray) -> FloatArray:
+    """(F, 17, 3) positions of ``METRIC_JOINTS``."""
+    index = [character.point_names.index(n) for n in METRIC_JOINTS]
+    return np.array([character.point_positions(q)[index] for q in qs])
+
+
+def ground_truth_contacts(points: FloatArray, fps: float) -> NDArray[np.bool_]:
+    """(F, 4) labels: low and slow contact points (paper's rule, floor at z = 0)."""
+    speed = np.linalg.norm(np.gradient(points, axis=0), axis=-1) * fps
+    return (points[..., 2] < GT_CONTACT_HEIGHT) & (speed < GT_CONTACT_SPEED)
+
+
+def _virtual_camera(rng: np.random.Generator, centre: FloatArray, model: ErrorModel) -> VirtualCamera:
+    heading = rng.uniform(0.0, 2.0 * np.pi)
+    position = np.array([centre[0] + model.camera_distance * np.cos(heading),
+                         centre[1] + model.camera_distance * np.sin(heading), model.camera_height])
+    z = np.array([centre[0], centre[1], 1.0]) - position
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    return VirtualCamera(np.column_stack([x, np.cross(z, x), z]), position, model.focal_px, model.image_size)
+
+
+def _ar1(rng: np.random.Generator, shape: tuple[int, ...], sigma: float, rho: float) -> FloatArray:
+    """An AR(1) process along axis 0 with stationary std ``sigma``."""
+    noise = rng.normal(0.0, sigma, shape)
+    for t in range(1, shape[0]):
+        noise[t] = rho * noise[t - 1] + np.sqrt(1.0 - rho**2) * noise[t]
+    return noise
+
+
+def stage_one_points(rng: np.random.Generator, positions: FloatArray, names: Sequence[str],
+                     camera: VirtualCamera, model: ErrorModel) -> FloatArray:
+    """Ground-truth points (F, P, 3) with the model's errors except dropouts."""
+    n_frames = positions.shape[0]
+    noisy = positions + _ar1(rng, positions.shape, model.joint_noise, model.joint_noise_correlation)
+    noisy += rng.normal(0.0, model.joint_jitter, positions.shape)
+    depth = _ar1(rng, (n_frames, 1, 1), model.depth_jitter, model.depth_jitter_correlation)
+    noisy += depth * camera.axis
+    lean_axis = camera.R_world_camera[:, 0]  # horizontal, across the view
+    lean = Rotation.from_rotvec(-np.radians(model.lean_deg) * lean_axis)  # the head comes towards the camera
+    pelvis = noisy[:, list(names).index("pelvis")][:, None]
+    noisy = pelvis + lean.apply((noisy - pelvis).reshape(-1, 3)).reshape(noisy.shape)
+    noisy[..., 2] += rng.uniform(-model.max_floor_offset, model.max_floor_offset)
+    return noisy
+
+
+def prepare_clip(path: Path, category: str, model: ErrorModel = ErrorModel()) -> BenchClip:
+    """Ground truth and a Stage-I-like kinematic input for one BVH clip."""
+    mocap = load_points(path)
+    rng = np.random.default_rng(zlib.crc32(path.stem.encode()))
+    character = Character(BodyDimensions.from_joint_positions(mocap.as_dict()))
+    times, positions = resample(mocap, BENCH_FPS)
+    gt_q = fit_sequence(character, mocap.names, positions)
+    floor = np.percentile(contact_points(character, gt_q)[..., 2].min(axis=1), 10)
+    gt_q[:, 2] -= floor
+    positions[..., 2] -= floor
+    gt_contacts = ground_truth_contacts(contact_points(character, gt_q), BENCH_FPS)
+    camera = _virtual_camera(rng, positions[:, mocap.names.index("pelvis")].mean(axis=0), model)
+    noisy = stage_one_points(rng, positions, mocap.names, camera, model)
+    input_q = fit_sequence(character, mocap.names, noisy)
+    keypoints = camera.project(noisy)
+    inputs: list[KinematicPose] = []
+    held = 0
+    for f, t in enumerate(times):
+        if held == 0 and f > 0 and rng.random() < model.drop_probability:
+            held = int(rng.integers(1, 4))
+        if held and f > 0:
+            held -= 1
+            previous = inputs[-1]
+            inputs.append(KinematicPose(t, previous.q, previous.keypoints_2d, previous.confidence, valid=False))
+            continue
+        inputs.append(KinematicPose(t, input_q[f], keypoints[f], np.ones(len(mocap.names))))
+    return BenchClip(path.stem, category, character, times, gt_q, gt_contacts, tuple(inputs), camera)
+
+
+def kinematic_stand_in_contacts(clip: BenchClip, height: float = 0.08, speed: float = 0.8, span: int = 3,
+                                root_speed: float = 0.2, root_span: int = 8) -> list[ContactState]:
+    """STAND-IN for Stage II's network until it is merged: flags from the noisy kinematic input.
+
+    Causal, like the network (which sees the last frames' 2D keypoints): a point is in
+    contact when it is under ``height`` and its horizontal speed over the last ``span`` frames
+    is under ``speed``; stationary when the root's horizontal speed over the last
+    ``root_span`` frames is under ``root_speed``. It never looks at the ground truth.
+    """
+    qs = np.array([pose.q for pose in clip.inputs])
+    points = contact_points(clip.character, qs)
+
+    def speed_over(track: FloatArray, frames: int) -> FloatArray:
+        out = np.zeros(track.shape[:-1])
+        lag = min(frames, track.shape[0] - 1)
+        out[lag:] = np.linalg.norm(track[lag:, ..., :2] - track[:-lag, ..., :2], axis=-1) * BENCH_FPS / lag
+        out[:lag] = out[lag] if lag < track.shape[0] else 0.0
+        return out
+
+    flags = (points[..., 2] < height) & (speed_over(points, span) < speed)
+    stationary = speed_over(qs[:, :3], root_span) < root_speed
+    return [ContactState(pose.t, np.append(flags[f], stationary[f]).astype(np.float64))
+            for f, pose in enumerate(clip.inputs)]
+
+
+def _score(character: Character, qs: FloatArray, gt_joints: FloatArray, gt_contacts: NDArray[np.bool_]) -> dict:
+    joints = joint_positions(character, qs)
+    points = contact_points(character, qs)
+    pelvis = METRIC_JOINTS.index("pelvis")
+    return {
+        "mpjpe_mm": 1e3 * metrics.mpjpe(joints, gt_joints),
+        "mpjpe_root_relative_mm": 1e3 * metrics.mpjpe(joints, gt_joints, root=pelvis),
+        "mpjpe_procrustes_mm": 1e3 * metrics.mpjpe(joints, gt_joints, procrustes=True),
+        "pck150": 100 * metrics.pck(joints, gt_joints, root=pelvis),
+        "auc": 100 * metrics.auc(joints, gt_joints, root=pelvis),
+        "root_error_mm": 1e3 * metrics.root_error(joints[:, pelvis], gt_joints[:, pelvis]),
+        "e_smooth_mm": 1e3 * metrics.e_smooth(joints, gt_joints),
+        "jitter_mm": 1e3 * metrics.jitter(joints),
+        "mpe_mm": 1e3 * metrics.penetration(points[..., 2], gt_contacts),
+        "pnp": 100 * metrics.non_penetration(points[..., 2]),
+        "skating_mps": metrics.foot_skating(points, gt_contacts, BENCH_FPS),
+        "lag_frames": float(metrics.lag(joints, gt_joints)),
+    }
+
+
+def run_clip(clip: BenchClip, contact_source: ContactSource = kinematic_stand_in_contacts,
+             config: PhysicsConfig | None = None) -> ClipResult:
+    """Stage III over one prepared clip and the metrics of its input and output."""
+    character = clip.character
+    contacts = list(contact_source(clip))
+    optimiser = PhysicsOptimiser(character, BENCH_FPS, config)
+    start = time.perf_counter()
+    outputs = [optimiser.process(pose, state) for pose, state in zip(clip.inputs, contacts)]
+    elapsed = time.perf_counter() - start
+    gt_joints = joint_positions(character, clip.gt_q)
+    output_q = np.array([o.q for o in outputs])
+    input_q = np.array([p.q for p in clip.inputs])
+    flags = np.array([c.contacts for c in contacts])
+    force_ratio = metrics.vertical_force_ratio(np.array([o.contact_forces for o in outputs]), optimiser.body_weight)
+    root_speed = np.linalg.norm(np.gradient(clip.gt_q[:, :2], axis=0), axis=-1) * BENCH_FPS
+    standing = (root_speed < STANDING_ROOT_SPEED) & clip.gt_contacts.any(axis=1)
+    supported = clip.gt_contacts.any(axis=1)
+    forces = {
+        "standing_frames": float(standing.sum()),
+        "standing_mean_bw": float(force_ratio[standing].mean()) if standing.any() else float("nan"),
+        "supported_p95_bw": float(np.percentile(force_ratio[supported], 95)) if supported.any() else float("nan"),
+        "max_bw": float(force_ratio.max()),
+    }
+    return ClipResult(
+        name=clip.name, category=clip.category, frames=len(outputs), fps=len(outputs) / elapsed,
+        truth=_score(character, clip.gt_q, gt_joints, clip.gt_contacts),
+        input=_score(character, input_q, gt_joints, clip.gt_contacts),
+        output=_score(character, output_q, gt_joints, clip.gt_contacts),
+        fallbacks=optimiser.report.fallback_frames, corrected_frames=optimiser.report.corrected_frames,
+        contact_accuracy=100 * float((flags == clip.gt_contacts).mean()), forces=forces,
+    )
+
+
+def clip_category(mocap_dir: Path, name: str) -> str:
+    """The default category of a clip, else one guessed from its INDEX.tsv description."""
+    if name in DEFAULT_CLIPS:
+        return DEFAULT_CLIPS[name]
+    index = mocap_dir.parent / "INDEX.tsv"
+    if index.exists():
+        for line in index.read_text().splitlines()[1:]:
+            columns = line.split("\t")
+            if len(columns) > 4 and Path(columns[0]).stem == name:
+                text = columns[4].lower()
+                for word, category in (("walk", "walking"), ("run", "running"), ("jog", "running"),
+                                       ("jump", "jumping"), ("hop", "jumping"), ("dance", "dancing")):
+                    if word in text:
+                        return category
+    return "other"
+
+
+@dataclass
+class BenchReport:
+    """All clips' results and the issue's targets, each with its value and verdict."""
+
+    clips: list[ClipResult]
+    targets: dict[str, dict[str, object]]
+
+    def to_json(self) -> dict:
+        return {"clips": [asdict(c) for c in self.clips], "targets": self.targets}
+
+
+def evaluate(results: list[ClipResult]) -> dict[str, dict[str, object]]:
+    """The issue's acceptance targets over all clips (medians of per-clip ratios where relative)."""
+    def ratio(key: str) -> float:
+        return float(np.median([r.output[key] / max(r.input[key], 1e-12) for r in results]))
+
+    standing = [r.forces["standing_mean_bw"] for r in results if r.category == "standing"]
+    walking = [r.forces["supported_p95_bw"] for r in results if r.category == "walking"]
+    values = {
+        "pnp_min": (min(r.output["pnp"] for r in results), ">= 98 %", lambda v: v >= 98.0),
+        "mpe_max_mm": (max(r.output["mpe_mm"] for r in results), "<= 15 mm", lambda v: v <= 15.0),
+        "skating_ratio_median": (ratio("skating_mps"), "<= 0.30 of input", lambda v: v <= 0.30),
+        "e_smooth_ratio_median": (ratio("e_smooth_mm"), "<= 0.60 of input", lambda v: v <= 0.60),
+        "mpjpe_ratio_max": (max(r.output["mpjpe_mm"] / r.input["mpjpe_mm"] for r in results),
+                            "<= 1.0 of input (every clip)", lambda v: v <= 1.0),
+        "lag_frames_max_abs": (max(abs(r.output["lag_frames"]) for r in results), "0 frames", lambda v: v == 0),
+        "standing_force_bw": (float(np.mean(standing)) if standing else float("nan"), "1 +- 0.15 BW",
+                              lambda v: abs(v - 1.0) <= 0.15),
+        "walking_peak_force_bw": (float(np.max(walking)) if walking else float("nan"), "1.0 .. 1.5 BW",
+                                  lambda v: 1.0 <= v <= 1.5),
+        "fps_median": (float(np.median([r.fps for r in results])), ">= 500", lambda v: v >= 500.0),
+    }
+    return {k: {"value": v, "target": t, "pass": bool(check(v))} for k, (v, t, check) in values.items()}
+
+
+def run_bench(mocap_dir: Path, clips: Sequence[str] | None = None,
+              contact_source: ContactSource = kinematic_stand_in_contacts,
+              config: PhysicsConfig | None = None,
+              progress: Callable[[ClipResult], None] | None = None) -> BenchReport:
+    """Prepare and run every clip (default ``DEFAULT_CLIPS``) found in ``mocap_dir``."""
+    names = list(clips) if clips else list(DEFAULT_CLIPS)
+    missing = [n for n in names if not (mocap_dir / f"{n}.bvh").exists()]
+    if missing:
+        raise ConfigError(f"{mocap_dir}: no clip(s) {', '.join(missing)} (expected NAME.bvh)")
+    results = []
+    for name in names:
+        clip = prepare_clip(mocap_dir / f"{name}.bvh", clip_category(mocap_dir, name))
+        results.append(run_clip(clip, contact_source, config))
+        if progress is not None:
+            progress(results[-1])
+    return BenchReport(results, evaluate(results))
+
+
+_COLUMNS = (("mpjpe_mm", "MPJPE"), ("mpjpe_procrustes_mm", "PA-MPJPE"), ("root_error_mm", "root"),
+            ("e_smooth_mm", "e_smooth"), ("jitter_mm", "jitter"), ("mpe_mm", "MPE"), ("pnp", "PNP%"),
+            ("skating_mps", "skate"), ("lag_frames", "lag"))
+
+
+def format_clip(result: ClipResult) -> str:
+    """Lines for one clip: the truth, input and output rows."""
+    head = (f"{result.name} ({result.category}, {result.frames} frames, Stage III {result.fps:.0f} fps, "
+            f"contacts {result.contact_accuracy:.0f} % right, {result.corrected_frames} corrected, "
+            f"{result.fallbacks} fallbacks; force: standing {result.forces['standing_mean_bw']:.2f} BW "
+            f"over {result.forces['standing_frames']:.0f} frames, p95 {result.forces['supported_p95_bw']:.2f} BW)")
+    header = "  " + f"{'':7}" + "".join(f"{label:>10}" for _, label in _COLUMNS)
+    rows = [f"  {label:7}" + "".join(f"{values[key]:10.3g}" for key, _ in _COLUMNS)
+            for label, values in (("truth", result.truth), ("input", result.input), ("output", result.output))]
+    return "\n".join([head, header, *rows])
+
+
+def format_targets(targets: dict[str, dict[str, object]]) -> str:
+    """One line per acceptance target."""
+    return "\n".join(f"  {name:24} {float(t['value']):9.3f}   target {t['target']:28} {'PASS' if t['pass'] else 'FAIL'}"
+                     for name, t in targets.items())

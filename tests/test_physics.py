@@ -1,0 +1,173 @@
+"""Stage III step by step, on cases whose answers are known."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+from physcap.character import Character
+from physcap.errors import ConfigError
+from physcap.physics import GRAVITY, PhysicsConfig, PhysicsOptimiser, _BoxQP, _distance_outside
+from physcap.records import ContactState, KinematicPose
+
+ALL_CONTACT = ContactState(0.0, np.ones(5))  # four contacts and stationary
+MOVING_CONTACT = ContactState(0.0, np.array([1.0, 1.0, 1.0, 1.0, 0.0]))
+
+
+def pose(t: float, q: np.ndarray) -> KinematicPose:
+    return KinematicPose(t, q, np.zeros((0, 2)), np.zeros(0))
+
+
+def run(optimiser: PhysicsOptimiser, qs: list[np.ndarray], state: ContactState) -> list:
+    return [optimiser.process(pose(f / optimiser.fps, q), state) for f, q in enumerate(qs)]
+
+
+def spine_tilt_deg(character: Character, q: np.ndarray) -> float:
+    points = dict(zip(character.point_names, character.point_positions(q)))
+    spine = points["neck"] - points["pelvis"]
+    return float(np.degrees(np.arctan2(np.linalg.norm(spine[:2]), spine[2])))
+
+
+def on_floor(character: Character, q: np.ndarray) -> np.ndarray:
+    """``q`` moved vertically so that its lowest contact point touches the floor."""
+    q = q.copy()
+    q[2] -= character.contact_points(q)[:, 2].min()
+    return q
+
+
+def test_steps_per_frame_keep_n_phi_equal_to_the_frame_time(character: Character) -> None:
+    for fps, n in ((25.0, 4), (30.0, 3), (50.0, 2), (100.0, 1), (12.5, 8)):
+        optimiser = PhysicsOptimiser(character, fps)
+        assert optimiser.n_steps == n
+        assert optimiser.n_steps * optimiser.dt == pytest.approx(1.0 / fps)
+    assert PhysicsOptimiser(character, 25.0).dt == pytest.approx(0.01)
+
+
+def test_bad_settings_are_refused(character: Character) -> None:
+    with pytest.raises(ConfigError, match="joint_kp"):
+        PhysicsConfig(joint_kp=-1.0)
+    with pytest.raises(ConfigError, match="step"):
+        PhysicsConfig(step=0.0)
+    with pytest.raises(ConfigError, match="frame rate"):
+        PhysicsOptimiser(character, 0.0)
+
+
+def test_balanced_standing_character_keeps_its_pose_on_its_weight(character: Character) -> None:
+    q0 = character.neutral_q()
+    optimiser = PhysicsOptimiser(character, 25.0)
+    out = run(optimiser, [q0] * 40, ALL_CONTACT)
+    assert all(o.status == "ok" for o in out)
+    assert np.abs(out[-1].q - q0).max() < 1e-3
+    assert out[-1].contacts.all()
+    assert out[-1].contact_forces[:, 2].sum() == pytest.approx(character.mass * GRAVITY, rel=0.02)
+    assert np.abs(out[-1].residual_wrench[:3]).max() < 0.02 * character.mass * GRAVITY
+    assert optimiser.report.corrected_frames == 0
+
+
+def test_stationary_character_leaning_outside_its_support_is_turned_upright(character: Character) -> None:
+    q_lean = character.neutral_q()
+    q_lean[4] = np.radians(20.0)  # the whole body pitched forward about the root
+    q_lean = on_floor(character, q_lean)
+    assert spine_tilt_deg(character, q_lean) == pytest.approx(20.0, abs=0.5)
+    optimiser = PhysicsOptimiser(character, 25.0)
+    out = run(optimiser, [q_lean] * 75, ALL_CONTACT)
+    assert optimiser.report.corrected_frames > 0
+    assert all(o.status == "ok" for o in out)
+    tilts = [spine_tilt_deg(character, o.q) for o in out]
+    assert tilts[0] > 15.0 and tilts[-1] < 12.0  # turned back until balanced (the paper's stop rule)
+    assert optimiser.report.corrected_frames < 10  # in steps of a tenth of the remaining angle
+    com = character.center_of_mass(out[-1].q)
+    feet = character.contact_points(out[-1].q)
+    assert _distance_outside(com[:2], feet[:, :2]) <= optimiser.config.support_margin + 1e-3
+
+
+def test_non_stationary_leaning_character_is_left_leaning(character: Character) -> None:
+    q_lean = on_floor(character, np.r_[character.neutral_q()[:4], np.radians(20.0), character.neutral_q()[5:]])
+    optimiser = PhysicsOptimiser(character, 25.0)
+    out = run(optimiser, [q_lean] * 30, MOVING_CONTACT)
+    assert optimiser.report.corrected_frames == 0
+    assert spine_tilt_deg(character, out[-1].q) == pytest.approx(20.0, abs=2.0)
+
+
+def test_contact_forces_lie_in_their_friction_cones(character: Character) -> None:
+    rng = np.random.default_rng(7)
+    q0 = character.neutral_q()
+    qs = [q0 + np.r_[rng.normal(0.0, 0.01, 3), rng.normal(0.0, 0.03, 40)] for _ in range(60)]
+    optimiser = PhysicsOptimiser(character, 25.0)
+    out = run(optimiser, qs, MOVING_CONTACT)
+    mu_bar = optimiser.config.friction / np.sqrt(2.0)
+    forces = np.array([o.contact_forces for o in out])
+    assert (forces[..., 2] > 1.0).sum() > 100  # the cones were exercised
+    slack = 1e-6 * character.mass * GRAVITY
+    assert np.all(forces[..., 2] >= -slack)
+    assert np.all(np.abs(forces[..., 0]) <= mu_bar * forces[..., 2] + slack)
+    assert np.all(np.abs(forces[..., 1]) <= mu_bar * forces[..., 2] + slack)
+    unused = ~np.array([o.contacts for o in out])
+    assert np.all(forces[unused] == 0.0)
+
+
+def test_foot_in_contact_slides_at_most_sigma_per_time(character: Character) -> None:
+    q0 = character.neutral_q()
+    fps = 25.0
+    slide = [q0 + np.r_[0.02 * f, np.zeros(42)] for f in range(30)]  # the input glides at 0.5 m/s
+    optimiser = PhysicsOptimiser(character, fps)
+    out = run(optimiser, slide, MOVING_CONTACT)
+    feet = np.array([character.contact_points(o.q) for o in out])
+    in_contact = np.array([o.contacts for o in out])
+    step = np.linalg.norm(np.diff(feet[..., :2], axis=0), axis=-1)
+    both = in_contact[1:] & in_contact[:-1]
+    sigma = optimiser.config.tangential_speed
+    assert both.sum() > 50
+    # n steps of at most sigma * phi each; the bound holds to first order in phi.
+    assert step[both].max() <= 1.05 * optimiser.n_steps * sigma * optimiser.dt
+    assert out[-1].q[0] > 0.1  # the body still followed, not held
+
+
+def test_feet_below_the_floor_are_brought_back_up(character: Character) -> None:
+    q_sunk = character.neutral_q()
+    q_sunk[2] -= 0.03
+    optimiser = PhysicsOptimiser(character, 25.0)
+    out = run(optimiser, [q_sunk] * 10, ALL_CONTACT)
+    depth = [-character.contact_points(o.q)[:, 2].min() for o in out]
+    assert depth[0] < 0.03 * 0.5**3  # recovery: half the depth per step
+    assert depth[-1] < 1e-4
+    assert all(o.status == "ok" for o in out)
+
+
+def test_failed_qp_falls_back_to_the_kinematic_pose_logged_once(
+    character: Character, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    monkeypatch.setattr(_BoxQP, "solve", lambda self, *args, **kwargs: None)
+    q0 = character.neutral_q()
+    qs = [q0 + np.r_[0.0, 0.0, 0.0, 0.01 * f, np.zeros(39)] for f in range(5)]
+    optimiser = PhysicsOptimiser(character, 25.0)
+    with caplog.at_level(logging.WARNING, logger="physcap.physics"):
+        out = run(optimiser, qs, ALL_CONTACT)
+    assert all(o.status.startswith("fallback: the ground reaction force QP") for o in out)
+    for o, q in zip(out, qs):
+        np.testing.assert_allclose(o.q, q, atol=1e-12)
+        assert np.all(np.isfinite(o.qdot)) and not o.contacts.any()
+    assert len(caplog.records) == 1
+    assert optimiser.report.fallback_frames == 5 and optimiser.report.frames == 5
+
+
+def test_diverging_state_falls_back_and_recovers(character: Character) -> None:
+    q0 = character.neutral_q()
+    jump = [q0, q0, q0 + np.r_[3.0, np.zeros(42)], q0 + np.r_[3.0, np.zeros(42)]]
+    optimiser = PhysicsOptimiser(character, 25.0)
+    out = run(optimiser, jump, MOVING_CONTACT)
+    assert out[2].status.startswith("fallback: the simulated root drifted")
+    np.testing.assert_allclose(out[2].q, jump[2], atol=1e-12)
+    assert out[3].status == "ok"
+    assert optimiser.report.fallbacks and optimiser.report.fallback_frames == 1
+
+
+def test_reset_forgets_the_motion(character: Character) -> None:
+    q0 = character.neutral_q()
+    optimiser = PhysicsOptimiser(character, 25.0)
+    run(optimiser, [q0 + np.r_[0.04 * f, np.zeros(42)] for f in range(10)], MOVING_CONTACT)
+    optimiser.reset()
+    first = optimiser.process(pose(0.0, q0), ALL_CONTACT)
+    assert np.abs(first.q - q0).max() < 1e-4 and optimiser.report.frames == 1
