@@ -60,3 +60,31 @@ def character(
     typer.echo(char.summary())
     if urdf is not None:
         typer.echo(f"wrote {urdf}")
+
+
+physics_app = typer.Typer(help="Stage III: physics-based pose optimisation.", no_args_is_help=True)
+app.add_typer(physics_app, name="physics")
+
+
+@physics_app.command("bench")
+def physics_bench(
+    mocap: Annotated[Path, typer.Option(help="Folder of CMU-named BVH clips (NAME.bvh).", exists=True,
+                                        file_okay=False)],
+    clips: Annotated[list[str] | None, typer.Option(help="Clip names (repeat or comma-separate); default: "
+                                                    "12 clips of walking, running, jumping, standing, dancing.")] = None,
+    json_output: Annotated[bool, typer.Option("--json", help="Print the results as JSON only.")] = False,
+) -> None:
+    """Stage III's plausibility benchmark: a Stage-I-like input from mocap, its metrics and Stage III's."""
+    import json
+
+    from .physics_bench import format_clip, format_targets, run_bench
+
+    names = [n for value in clips or [] for n in value.split(",") if n]
+    try:
+        report = run_bench(mocap, names or None, progress=None if json_output else lambda r: typer.echo(format_clip(r)))
+    except PhyscapError as error:
+        raise fail(error) from error
+    if json_output:
+        typer.echo(json.dumps(report.to_json(), indent=1))
+    else:
+        typer.echo("targets (over all clips):\n" + format_targets(report.targets))

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import piqp
 import pinocchio as pin
-import scipy.linalg
+from scipy.linalg.lapack import dpotrf, dpotrs
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
@@ -61,15 +61,19 @@ class PhysicsConfig:
     root_linear_kd: float = 80.0
     friction: float = 0.8  # mu; the pyramid's half-width is mu / sqrt(2) (inner approximation)
     contact_height: float = 0.1  # psi, m: a flagged contact point counts only below this height
-    tangential_speed: float = 0.05  # sigma, m/s: sliding allowed to a point in contact
+    tangential_speed: float = 0.1  # sigma, m/s: sliding allowed to a point in contact (not in the paper)
     step: float = 0.01  # phi at 25 fps, s; at other rates n = round(1 / (fps * step)) steps of 1 / (fps * n)
     # Eq. 5's feed-forward qddot_kin is a causal second difference of the input: one frame
     # late and the noisiest term. Measured on the bench it raised e_smooth by a fifth, so it
     # is scaled by this gain (1 = the paper's Eq. 5); qdot_kin is always fed forward.
     kinematic_acceleration_gain: float = 0.0
     acceleration_weight: float = 1.0  # weight of |qddot - qddot_des|^2
-    joint_torque_weight: float = 1e-4  # weight of |tau_joints|^2, (rad/s^2 / N m)^2
-    root_wrench_weight: float = 1e-4  # weight of the residual root force and torque |tau_root|^2
+    # Eq. 10's weights (the paper gives none): per unit of |qddot - qddot_des|^2, in
+    # (rad/s^2 per N m)^2. The residual root wrench costs ten times a joint torque, so the
+    # root follows the ground reaction forces where it can (a 70 kg body: 1 + 4.9 times
+    # more costly to push directly); measured on the bench against 1e-4 and 1e-2.
+    joint_torque_weight: float = 1e-4
+    root_wrench_weight: float = 1e-3
     force_regularisation: float = 1e-4  # ridge on |lambda|^2 in Eq. 7 (spreads load over the points)
     # Eq. 7's rows: the vertical force row has weight 1. Horizontal demands are friction-limited
     # and mostly come from Stage I's depth jitter; weighted fully, the pyramid meets them by
@@ -214,6 +218,7 @@ class PhysicsOptimiser:
         self._contact_qp = _BoxQP()
         self._lower_triangle = np.tril_indices(N_Q, -1)
         self._identity = np.eye(N_Q)
+        self._zero = np.zeros(N_Q)
         self._neck, self._pelvis = character.point_frame_ids(("neck", "pelvis"))
         self._knees = [character.dof_index(f"{s}_knee_flexion") for s in "lr"]
         self._hips = [character.dof_index(f"{s}_hip_flexion") for s in "lr"]
@@ -303,7 +308,13 @@ class PhysicsOptimiser:
         J = np.array([pin.getFrameJacobian(model, data, i, pin.LOCAL_WORLD_ALIGNED)[:3] for i in self._contact_ids])
         heights = np.array([data.oMf[i].translation[2] for i in self._contact_ids]) - self._radius
         velocity = J @ qdot  # (4, 3) contact point velocities
-        touching = heights + dt * np.minimum(velocity[:, 2], 0.0) <= 0.0
+        # Height after the step if the accelerations were zero: the points' velocity-product
+        # acceleration (dJ/dt qdot) matters when a leg swings fast (about 5 mm in running).
+        pin.forwardKinematics(model, data, q, qdot, self._zero)
+        drift = np.array([pin.getFrameClassicalAcceleration(model, data, i, pin.LOCAL_WORLD_ALIGNED).linear
+                          for i in self._contact_ids])
+        coasting = heights + dt * velocity[:, 2] + 0.5 * dt * dt * drift[:, 2]
+        touching = np.minimum(heights, coasting) <= 0.0
         in_contact = (flags & (heights < cfg.contact_height)) | touching
         M = pin.crba(model, data, q)
         M[self._lower_triangle] = M.T[self._lower_triangle]
@@ -318,10 +329,13 @@ class PhysicsOptimiser:
         MW = M * self._tau_weight
         H = MW @ M
         H += self._identity
-        factor = scipy.linalg.cho_factor(H, lower=True, check_finite=False)
-        qddot = scipy.linalg.cho_solve(factor, qddot_des - MW @ h, check_finite=False)
+        factor, info = dpotrf(H, lower=1, clean=0)  # LAPACK directly: scipy's wrappers cost more
+        if info != 0:
+            raise SolverError("the accelerations' Hessian is not positive definite")
+        qddot = dpotrs(factor, qddot_des - MW @ h, lower=1)[0]
         if k:
-            qddot = self._constrain_contacts(factor, qddot, Jc, velocity[in_contact], heights[in_contact])
+            qddot = self._constrain_contacts(factor, qddot, Jc, velocity[in_contact], heights[in_contact],
+                                             drift[in_contact])
         tau = M @ qddot + h
         return qddot, lam, tau, in_contact
 
@@ -336,8 +350,8 @@ class PhysicsOptimiser:
             raise SolverError("the ground reaction force QP (Eq. 7) did not converge")
         return lam
 
-    def _constrain_contacts(self, factor: tuple, qddot_free: FloatArray, Jc: FloatArray,
-                            velocity: FloatArray, heights: FloatArray) -> FloatArray:
+    def _constrain_contacts(self, factor: FloatArray, qddot_free: FloatArray, Jc: FloatArray,
+                            velocity: FloatArray, heights: FloatArray, drift: FloatArray) -> FloatArray:
         """Eq. 10's contact constraints on the next step's velocity, condensed onto their rows.
 
         With A = Jc and Y = H^-1 A^T, S = A Y, every qddot = qddot_free + Y S^-1 (v - v_free)
@@ -350,14 +364,17 @@ class PhysicsOptimiser:
         upper_speed = np.empty((k, 3))
         lower_speed[:, :2], upper_speed[:, :2] = -cfg.tangential_speed, cfg.tangential_speed
         # Above the floor: do not cross it within the step; below: come back up by a share of the depth.
-        lower_speed[:, 2] = np.where(heights >= 0.0, -heights, -cfg.penetration_recovery * heights) / dt
+        target = np.where(heights >= 0.0, 0.0, (1.0 - cfg.penetration_recovery) * heights)
+        lower_speed[:, 2] = (target - heights) / dt
         upper_speed[:, 2] = np.inf
-        lower = ((lower_speed - velocity) / dt).ravel()
-        upper = ((upper_speed - velocity) / dt).ravel()
+        # Bounds on the step's mean velocity, J (qdot + dt qddot) + dt/2 dJ/dt qdot, as bounds on J qddot.
+        coasting = velocity + 0.5 * dt * drift
+        lower = ((lower_speed - coasting) / dt).ravel()
+        upper = ((upper_speed - coasting) / dt).ravel()
         v_free = Jc @ qddot_free
         if np.all(v_free >= lower) and np.all(v_free <= upper):
             return qddot_free
-        Y = scipy.linalg.cho_solve(factor, Jc.T, check_finite=False)
+        Y = dpotrs(factor, Jc.T, lower=1)[0]
         S = Jc @ Y
         # A foot's heel and forefoot points lie on one rigid body, so their velocities along
         # the line joining them are equal and S is singular. The ridge makes that direction

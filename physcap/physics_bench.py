@@ -75,9 +75,9 @@ class ErrorModel:
     max_floor_offset: float = 0.03  # m; each clip's input floor is off by U(-max, max)
     lean_deg: float = 6.0  # towards the camera, about the pelvis (monocular depth ambiguity)
     drop_probability: float = 0.02  # chance per frame that a dropout of 1-3 held frames starts
-    camera_distance: float = 4.0  # m, horizontal, from the clip's mean root position
+    camera_distance: float = 6.0  # m, horizontal, from the clip's mean root position
     camera_height: float = 1.5  # m
-    focal_px: float = 1000.0  # virtual camera, 1280 x 720 pixels
+    focal_px: float = 800.0  # virtual camera, 1280 x 720 pixels (77 degrees across)
     image_size: tuple[int, int] = (1280, 720)
 
 

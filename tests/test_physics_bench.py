@@ -1,0 +1,106 @@
+"""The Stage III benchmark on a real CMU walk: preparation, the stand-in contacts, the metrics."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import CMU
+
+from physcap import metrics
+from physcap import physics_bench as bench
+from physcap.mocap import load_points
+
+
+@pytest.fixture(scope="module")
+def walk_clip(cmu_walk: Path) -> bench.BenchClip:
+    return bench.prepare_clip(cmu_walk, "walking")
+
+
+def test_resample_keeps_linear_motion_linear() -> None:
+    times = np.arange(0.0, 1.0, 1.0 / 120.0)
+    track = np.stack([times, 2.0 * times, np.ones_like(times)], axis=-1)[:, None]
+    new_times, positions = bench.resample(bench.MocapPoints(times, ("pelvis",), track), 25.0)
+    np.testing.assert_allclose(np.diff(new_times), 0.04)
+    np.testing.assert_allclose(positions[:, 0, 1], 2.0 * new_times, atol=1e-12)
+
+
+def test_ground_truth_is_fitted_and_its_floor_calibrated(walk_clip: bench.BenchClip, cmu_walk: Path) -> None:
+    heights = bench.contact_points(walk_clip.character, walk_clip.gt_q)[..., 2]
+    assert np.percentile(heights.min(axis=1), 10) == pytest.approx(0.0, abs=1e-9)
+    assert walk_clip.times[1] - walk_clip.times[0] == pytest.approx(1.0 / bench.BENCH_FPS)
+    assert walk_clip.gt_q.shape[0] == pytest.approx(load_points(cmu_walk).times[-1] * bench.BENCH_FPS, abs=1.5)
+    assert 0.3 < walk_clip.gt_contacts.mean() < 0.8  # a walk: feet down most, not all, of the time
+
+
+def test_the_input_carries_stage_one_errors(walk_clip: bench.BenchClip) -> None:
+    gt = bench.joint_positions(walk_clip.character, walk_clip.gt_q)
+    noisy = bench.joint_positions(walk_clip.character, np.array([p.q for p in walk_clip.inputs]))
+    assert 0.02 < metrics.mpjpe(noisy, gt) < 0.1
+    assert metrics.jitter(noisy) > 3 * metrics.jitter(gt)
+    keypoints = np.array([p.keypoints_2d for p in walk_clip.inputs])
+    width, height = walk_clip.camera.image_size
+    inside = (keypoints[..., 0] > 0) & (keypoints[..., 0] < width) & (keypoints[..., 1] > 0) & (keypoints[..., 1] < height)
+    assert inside.mean() > 0.95
+
+
+def test_without_errors_the_input_is_the_ground_truth(cmu_walk: Path) -> None:
+    exact = bench.ErrorModel(joint_noise=0.0, joint_jitter=0.0, depth_jitter=0.0, max_floor_offset=0.0,
+                             lean_deg=0.0, drop_probability=0.0)
+    clip = bench.prepare_clip(cmu_walk, "walking", exact)
+    exact_joints = bench.joint_positions(clip.character, np.array([p.q for p in clip.inputs]))
+    assert metrics.mpjpe(exact_joints, bench.joint_positions(clip.character, clip.gt_q)) < 5e-4
+
+
+def test_dropped_frames_hold_the_last_pose(cmu_walk: Path) -> None:
+    clip = bench.prepare_clip(cmu_walk, "walking", bench.ErrorModel(drop_probability=0.3))
+    held = [f for f, p in enumerate(clip.inputs) if not p.valid]
+    assert len(held) > 5
+    for f in held:
+        np.testing.assert_array_equal(clip.inputs[f].q, clip.inputs[f - 1].q)
+
+
+def test_camera_projects_its_axis_to_the_image_centre(walk_clip: bench.BenchClip) -> None:
+    camera = walk_clip.camera
+    np.testing.assert_allclose(camera.project(camera.position + 3.0 * camera.axis), [640.0, 360.0])
+    assert abs(camera.axis @ camera.R_world_camera[:, 0]) < 1e-12
+
+
+def test_stand_in_contacts_never_look_at_the_ground_truth(walk_clip: bench.BenchClip) -> None:
+    flags = bench.kinematic_stand_in_contacts(walk_clip)
+    scrambled = dataclasses.replace(walk_clip, gt_q=np.zeros_like(walk_clip.gt_q),
+                                    gt_contacts=~walk_clip.gt_contacts)
+    again = bench.kinematic_stand_in_contacts(scrambled)
+    assert all(np.array_equal(a.probabilities, b.probabilities) for a, b in zip(flags, again))
+    accuracy = np.mean([np.mean(s.contacts == g) for s, g in zip(flags, walk_clip.gt_contacts)])
+    assert accuracy > 0.75
+
+
+def test_stage_three_makes_the_walk_plausible_without_lag(walk_clip: bench.BenchClip) -> None:
+    result = bench.run_clip(walk_clip)
+    assert result.fallbacks == 0
+    assert result.input["pnp"] < 98.0 <= result.output["pnp"]
+    assert result.output["mpe_mm"] <= 15.0
+    assert result.output["skating_mps"] < 0.3 * result.input["skating_mps"]
+    assert result.output["e_smooth_mm"] < result.input["e_smooth_mm"]
+    assert result.output["lag_frames"] == 0
+    assert result.output["mpjpe_mm"] < 1.2 * result.input["mpjpe_mm"]
+    assert 0.5 < result.forces["supported_p95_bw"] < 3.0
+
+
+def test_physics_bench_command_prints_json(tmp_path: Path) -> None:
+    run = subprocess.run([sys.executable, "-m", "physcap", "physics", "bench", "--mocap", str(CMU),
+                          "--clips", "16_01", "--json"], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout)
+    assert [c["name"] for c in report["clips"]] == ["16_01"]
+    assert report["clips"][0]["category"] == "jumping"
+    assert set(report["targets"]) >= {"pnp_min", "e_smooth_ratio_median", "fps_median", "lag_frames_max_abs"}
+    missing = subprocess.run([sys.executable, "-m", "physcap", "physics", "bench", "--mocap", str(CMU),
+                              "--clips", "99_99"], capture_output=True, text=True, timeout=60)
+    assert missing.returncode == 2 and "no clip(s) 99_99" in missing.stderr
