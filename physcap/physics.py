@@ -243,7 +243,10 @@ class PhysicsOptimiser:
         self.report.frames += 1
         q_kin = np.array(pose.q)
         first = self._q is None
-        if not first:  # unwrap the root yaw and roll so differences never jump by 2 pi
+        if not first and not pose.valid:
+            # Stage I had no person (its pose is held or guessed): predict at constant velocity.
+            q_kin = self._q_kin_prev + self._qdot_kin_prev / self.fps
+        elif not first:  # unwrap the root yaw and roll so differences never jump by 2 pi
             q_kin[3:6] = self._q_kin_prev[3:6] + _wrap(q_kin[3:6] - self._q_kin_prev[3:6])
         q_kin = self._correct_pose(q_kin, contacts)
         if first:  # the state starts at the first pose; its velocity is known one frame later
@@ -319,23 +322,29 @@ class PhysicsOptimiser:
         M = pin.crba(model, data, q)
         M[self._lower_triangle] = M.T[self._lower_triangle]
         c = pin.nonLinearEffects(model, data, q, qdot)
-        lam = np.zeros((_N_CONTACTS, 3))
-        h = c.copy()  # tau = M qddot + h, h = c - J^T lambda
-        k = int(np.count_nonzero(in_contact))
-        if k:
-            Jc = J[in_contact].reshape(3 * k, N_Q)
-            lam[in_contact] = self._ground_forces(Jc, M[:6] @ qddot_des + c[:6]).reshape(k, 3)
-            h -= Jc.T @ lam[in_contact].ravel()
         MW = M * self._tau_weight
         H = MW @ M
         H += self._identity
         factor, info = dpotrf(H, lower=1, clean=0)  # LAPACK directly: scipy's wrappers cost more
         if info != 0:
             raise SolverError("the accelerations' Hessian is not positive definite")
-        qddot = dpotrs(factor, qddot_des - MW @ h, lower=1)[0]
-        if k:
-            qddot = self._constrain_contacts(factor, qddot, Jc, velocity[in_contact], heights[in_contact],
-                                             drift[in_contact])
+        while True:
+            lam = np.zeros((_N_CONTACTS, 3))
+            h = c.copy()  # tau = M qddot + h, h = c - J^T lambda
+            k = int(np.count_nonzero(in_contact))
+            if k:
+                Jc = J[in_contact].reshape(3 * k, N_Q)
+                lam[in_contact] = self._ground_forces(Jc, M[:6] @ qddot_des + c[:6]).reshape(k, 3)
+                h -= Jc.T @ lam[in_contact].ravel()
+            qddot = dpotrs(factor, qddot_des - MW @ h, lower=1)[0]
+            if k:
+                qddot = self._constrain_contacts(factor, qddot, Jc, velocity[in_contact], heights[in_contact],
+                                                 drift[in_contact])
+            # A free point that these accelerations would drive into the floor is a contact too.
+            landing = ~in_contact & (coasting + dt * dt * (J[:, 2] @ qddot) < 0.0)
+            if not landing.any():
+                break
+            in_contact |= landing
         tau = M @ qddot + h
         return qddot, lam, tau, in_contact
 

@@ -58,6 +58,7 @@ DEFAULT_CLIPS: dict[str, str] = {
 GT_CONTACT_HEIGHT = 0.05  # m
 GT_CONTACT_SPEED = 0.2  # m/s at 25 fps (the paper's 5 cm/s is below the fitted mocap's own jitter)
 STANDING_ROOT_SPEED = 0.05  # m/s: ground truth standing still
+LAG_MIN_SPEED = 0.2  # m/s mean joint speed: below it a clip is too still for its lag to mean anything
 
 
 @dataclass(frozen=True, slots=True)
@@ -264,6 +265,7 @@ def kinematic_stand_in_contacts(clip: BenchClip, height: float = 0.08, speed: fl
 
 def _score(character: Character, qs: FloatArray, gt_joints: FloatArray, gt_contacts: NDArray[np.bool_]) -> dict:
     joints = joint_positions(character, qs)
+    moving = np.linalg.norm(np.diff(gt_joints, axis=0), axis=-1).mean() * BENCH_FPS > LAG_MIN_SPEED
     points = contact_points(character, qs)
     pelvis = METRIC_JOINTS.index("pelvis")
     return {
@@ -278,7 +280,8 @@ def _score(character: Character, qs: FloatArray, gt_joints: FloatArray, gt_conta
         "mpe_mm": 1e3 * metrics.penetration(points[..., 2], gt_contacts),
         "pnp": 100 * metrics.non_penetration(points[..., 2]),
         "skating_mps": metrics.foot_skating(points, gt_contacts, BENCH_FPS),
-        "lag_frames": float(metrics.lag(joints, gt_joints)),
+        # Lag is defined only where the subject moves (mean joint speed over 0.2 m/s).
+        "lag_frames": float(metrics.lag(joints, gt_joints)) if moving else float("nan"),
     }
 
 
@@ -357,7 +360,8 @@ def evaluate(results: list[ClipResult]) -> dict[str, dict[str, object]]:
         "e_smooth_ratio_median": (ratio("e_smooth_mm"), "<= 0.60 of input", lambda v: v <= 0.60),
         "mpjpe_ratio_max": (max(r.output["mpjpe_mm"] / r.input["mpjpe_mm"] for r in results),
                             "<= 1.0 of input (every clip)", lambda v: v <= 1.0),
-        "lag_frames_max_abs": (max(abs(r.output["lag_frames"]) for r in results), "0 frames", lambda v: v == 0),
+        "lag_frames_max_abs": (max((abs(r.output["lag_frames"]) for r in results if np.isfinite(r.output["lag_frames"])),
+                                   default=float("nan")), "0 frames (moving clips)", lambda v: v == 0),
         "standing_force_bw": (float(np.mean(standing)) if standing else float("nan"), "1 +- 0.15 BW",
                               lambda v: abs(v - 1.0) <= 0.15),
         "walking_peak_force_bw": (float(np.max(walking)) if walking else float("nan"), "1.0 .. 1.5 BW",
