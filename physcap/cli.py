@@ -70,8 +70,9 @@ app.add_typer(physics_app, name="physics")
 def physics_bench(
     mocap: Annotated[Path, typer.Option(help="Folder of CMU-named BVH clips (NAME.bvh).", exists=True,
                                         file_okay=False)],
-    clips: Annotated[list[str] | None, typer.Option(help="Clip names (repeat or comma-separate); default: "
-                                                    "12 clips of walking, running, jumping, standing, dancing.")] = None,
+    clips: Annotated[list[str] | None, typer.Option(
+        help="Clip names (repeat or comma-separate); default: 12 clips of walking, running, jumping, "
+             "standing and dancing.")] = None,
     json_output: Annotated[bool, typer.Option("--json", help="Print the results as JSON only.")] = False,
 ) -> None:
     """Stage III's plausibility benchmark: a Stage-I-like input from mocap, its metrics and Stage III's."""
@@ -81,7 +82,8 @@ def physics_bench(
 
     names = [n for value in clips or [] for n in value.split(",") if n]
     try:
-        report = run_bench(mocap, names or None, progress=None if json_output else lambda r: typer.echo(format_clip(r)))
+        progress = None if json_output else lambda result: typer.echo(format_clip(result))
+        report = run_bench(mocap, names or None, progress=progress)
     except PhyscapError as error:
         raise fail(error) from error
     if json_output:

@@ -10,7 +10,9 @@ Per input frame, ``PhysicsOptimiser.process`` runs:
        on the line between the previous and the current input frame (causal: no future frame,
        so the output does not lag);
    (b) contact states (Eq. 6): the Stage II flag and a height under psi, or the contact sphere
-       touching the floor (or about to, within the step);
+       touching the floor, or about to within the step (also once the step's accelerations
+       are known: a point they would drive into the floor joins the contacts and the step is
+       solved again);
    (c) ground reaction forces (Eq. 7): least squares on the root rows of the equation of
        motion, one force per contact point inside its linearised friction cone (piqp);
    (d) the QP of Eq. 10 over qddot, with tau = M qddot + c - J^T lambda eliminated:
@@ -21,8 +23,11 @@ Per input frame, ``PhysicsOptimiser.process`` runs:
        of at most 12 variables in piqp);
    (e) semi-implicit Euler (Eq. 1).
 
-Measured on the development machine (2 cores): the condensed solve costs about 55 us where a
-dense 43-variable piqp solve costs 115 us; a whole frame (4 steps) about 1 ms.
+Frames that Stage I marks invalid (no person; pose held) are replaced by a constant-velocity
+prediction from the previous frames, so the body does not stop and then jump.
+
+Measured on the development machine (2 shared cores): the condensed solve costs about 55 us
+where a dense 43-variable piqp solve costs 115 us; a frame (4 steps) 1.1-1.8 ms.
 """
 
 from __future__ import annotations
@@ -211,7 +216,7 @@ class PhysicsOptimiser:
         self._tau_weight = np.full(N_Q, cfg.joint_torque_weight / cfg.acceleration_weight)
         self._tau_weight[:6] = cfg.root_wrench_weight / cfg.acceleration_weight
         self._root_row_weights = np.array([cfg.grf_horizontal_weight, cfg.grf_horizontal_weight, 1.0,
-                                           cfg.grf_torque_weight, cfg.grf_torque_weight, cfg.grf_torque_weight])
+                                           *(3 * [cfg.grf_torque_weight])])
         self._mu_bar = cfg.friction / np.sqrt(2.0)
         self._pyramids = {k: _friction_pyramid(k, self._mu_bar) for k in range(1, _N_CONTACTS + 1)}
         self._grf_qp = _BoxQP()
@@ -304,11 +309,12 @@ class PhysicsOptimiser:
 
     def _step(self, q: FloatArray, qdot: FloatArray, qddot_des: FloatArray,
               flags: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]:
-        """One step: contacts, forces and the accelerations' QP; returns qddot, lambda (4, 3), tau, contacts."""
+        """One step: contacts, forces, the QP; returns qddot, lambda (4, 3), tau and the contacts."""
         model, data, cfg, dt = self._model, self._data, self.config, self.dt
         pin.computeJointJacobians(model, data, q)
         pin.updateFramePlacements(model, data)
-        J = np.array([pin.getFrameJacobian(model, data, i, pin.LOCAL_WORLD_ALIGNED)[:3] for i in self._contact_ids])
+        J = np.array([pin.getFrameJacobian(model, data, i, pin.LOCAL_WORLD_ALIGNED)[:3]
+                      for i in self._contact_ids])
         heights = np.array([data.oMf[i].translation[2] for i in self._contact_ids]) - self._radius
         velocity = J @ qdot  # (4, 3) contact point velocities
         # Height after the step if the accelerations were zero: the points' velocity-product
@@ -406,8 +412,8 @@ class PhysicsOptimiser:
             self._straighten *= 1.0 - cfg.correction_rate
             return self._apply_correction(q_kin) if np.any(self._tilt) or np.any(self._straighten) else q_kin
         q = self._apply_correction(q_kin)
-        support, com = self._support(q, contacts.contacts)
-        if support is None or _distance_outside(com[:2], support[:, :2]) <= cfg.support_margin:
+        points, support, com = self._support(q, contacts.contacts)
+        if not support.any() or _distance_outside(com[:2], points[support, :2]) <= cfg.support_margin:
             return q
         self.report.corrected_frames += 1
         spine = self._data.oMf[self._neck].translation - self._data.oMf[self._pelvis].translation
@@ -416,23 +422,26 @@ class PhysicsOptimiser:
             axis = np.cross(spine, [0.0, 0.0, 1.0])
             self._tilt += cfg.correction_rate * theta * axis / np.linalg.norm(axis)
         else:
+            standing = np.tile([support[:2].any(), support[2:].any()], 2)  # only legs that carry weight
             bent = np.maximum(q[self._knees + self._hips], 0.0)
-            self._straighten += cfg.correction_rate * bent
+            self._straighten += cfg.correction_rate * bent * standing
         return self._apply_correction(q_kin)
 
-    def _support(self, q: FloatArray, flags: NDArray[np.bool_]) -> tuple[FloatArray | None, FloatArray]:
-        """Contact points forming the base of support (None if no point qualifies) and the CoM."""
+    def _support(self, q: FloatArray,
+                 flags: NDArray[np.bool_]) -> tuple[FloatArray, NDArray[np.bool_], FloatArray]:
+        """Contact points (4, 3), which of them form the base of support, and the CoM."""
         com = pin.centerOfMass(self._model, self._data, q, False).copy()
         pin.updateFramePlacements(self._model, self._data)
         points = np.array([self._data.oMf[i].translation for i in self._contact_ids])
         points[:, 2] -= self._radius
         support = (flags & (points[:, 2] < self.config.contact_height)) | (points[:, 2] <= 0.0)
-        return (points[support] if np.any(support) else None), com
+        return points, support, com
 
     def _apply_correction(self, q_kin: FloatArray) -> FloatArray:
         """``q_kin`` turned about its root by the accumulated tilt, knees and hips straightened."""
         q = q_kin.copy()
-        q[self._knees + self._hips] -= np.minimum(self._straighten, np.maximum(q[self._knees + self._hips], 0.0))
+        legs = self._knees + self._hips
+        q[legs] -= np.minimum(self._straighten, np.maximum(q[legs], 0.0))
         if np.any(self._tilt):
             turned = (Rotation.from_rotvec(self._tilt) * Rotation.from_euler("ZYX", q[3:6])).as_euler("ZYX")
             q[3:6] = q_kin[3:6] + _wrap(turned - q_kin[3:6])

@@ -36,7 +36,7 @@ from .errors import ConfigError
 from .ik import PointTargets, initial_root, solve_lm
 from .mocap import MocapPoints, load_points
 from .physics import PhysicsConfig, PhysicsOptimiser
-from .records import CONTACT_NAMES, ContactState, KinematicPose
+from .records import ContactState, KinematicPose
 
 FloatArray = NDArray[np.float64]
 
@@ -232,7 +232,8 @@ def prepare_clip(path: Path, category: str, model: ErrorModel = ErrorModel()) ->
         if held and f > 0:
             held -= 1
             previous = inputs[-1]
-            inputs.append(KinematicPose(t, previous.q, previous.keypoints_2d, previous.confidence, valid=False))
+            inputs.append(KinematicPose(t, previous.q, previous.keypoints_2d, previous.confidence,
+                                        valid=False))
             continue
         inputs.append(KinematicPose(t, input_q[f], keypoints[f], np.ones(len(mocap.names))))
     return BenchClip(path.stem, category, character, times, gt_q, gt_contacts, tuple(inputs), camera)
@@ -263,7 +264,8 @@ def kinematic_stand_in_contacts(clip: BenchClip, height: float = 0.08, speed: fl
             for f, pose in enumerate(clip.inputs)]
 
 
-def _score(character: Character, qs: FloatArray, gt_joints: FloatArray, gt_contacts: NDArray[np.bool_]) -> dict:
+def _score(character: Character, qs: FloatArray, gt_joints: FloatArray,
+           gt_contacts: NDArray[np.bool_]) -> dict[str, float]:
     joints = joint_positions(character, qs)
     moving = np.linalg.norm(np.diff(gt_joints, axis=0), axis=-1).mean() * BENCH_FPS > LAG_MIN_SPEED
     points = contact_points(character, qs)
@@ -298,14 +300,16 @@ def run_clip(clip: BenchClip, contact_source: ContactSource = kinematic_stand_in
     output_q = np.array([o.q for o in outputs])
     input_q = np.array([p.q for p in clip.inputs])
     flags = np.array([c.contacts for c in contacts])
-    force_ratio = metrics.vertical_force_ratio(np.array([o.contact_forces for o in outputs]), optimiser.body_weight)
+    forces_n = np.array([o.contact_forces for o in outputs])
+    force_ratio = metrics.vertical_force_ratio(forces_n, optimiser.body_weight)
     root_speed = np.linalg.norm(np.gradient(clip.gt_q[:, :2], axis=0), axis=-1) * BENCH_FPS
     standing = (root_speed < STANDING_ROOT_SPEED) & clip.gt_contacts.any(axis=1)
     supported = clip.gt_contacts.any(axis=1)
     forces = {
         "standing_frames": float(standing.sum()),
         "standing_mean_bw": float(force_ratio[standing].mean()) if standing.any() else float("nan"),
-        "supported_p95_bw": float(np.percentile(force_ratio[supported], 95)) if supported.any() else float("nan"),
+        "supported_p95_bw": (float(np.percentile(force_ratio[supported], 95)) if supported.any()
+                             else float("nan")),
         "max_bw": float(force_ratio.max()),
     }
     return ClipResult(
@@ -352,6 +356,7 @@ def evaluate(results: list[ClipResult]) -> dict[str, dict[str, object]]:
         return float(np.median([r.output[key] / max(r.input[key], 1e-12) for r in results]))
 
     standing = [r.forces["standing_mean_bw"] for r in results if r.category == "standing"]
+    lags = [r.output["lag_frames"] for r in results]
     walking = [r.forces["supported_p95_bw"] for r in results if r.category == "walking"]
     values = {
         "pnp_min": (min(r.output["pnp"] for r in results), ">= 98 %", lambda v: v >= 98.0),
@@ -360,8 +365,8 @@ def evaluate(results: list[ClipResult]) -> dict[str, dict[str, object]]:
         "e_smooth_ratio_median": (ratio("e_smooth_mm"), "<= 0.60 of input", lambda v: v <= 0.60),
         "mpjpe_ratio_max": (max(r.output["mpjpe_mm"] / r.input["mpjpe_mm"] for r in results),
                             "<= 1.0 of input (every clip)", lambda v: v <= 1.0),
-        "lag_frames_max_abs": (max((abs(r.output["lag_frames"]) for r in results if np.isfinite(r.output["lag_frames"])),
-                                   default=float("nan")), "0 frames (moving clips)", lambda v: v == 0),
+        "lag_frames_max_abs": (max((abs(lag) for lag in lags if np.isfinite(lag)), default=float("nan")),
+                               "0 frames (moving clips)", lambda v: v == 0),
         "standing_force_bw": (float(np.mean(standing)) if standing else float("nan"), "1 +- 0.15 BW",
                               lambda v: abs(v - 1.0) <= 0.15),
         "walking_peak_force_bw": (float(np.max(walking)) if walking else float("nan"), "1.0 .. 1.5 BW",
@@ -399,14 +404,16 @@ def format_clip(result: ClipResult) -> str:
     head = (f"{result.name} ({result.category}, {result.frames} frames, Stage III {result.fps:.0f} fps, "
             f"contacts {result.contact_accuracy:.0f} % right, {result.corrected_frames} corrected, "
             f"{result.fallbacks} fallbacks; force: standing {result.forces['standing_mean_bw']:.2f} BW "
-            f"over {result.forces['standing_frames']:.0f} frames, p95 {result.forces['supported_p95_bw']:.2f} BW)")
+            f"over {result.forces['standing_frames']:.0f} frames, "
+            f"p95 {result.forces['supported_p95_bw']:.2f} BW)")
     header = "  " + f"{'':7}" + "".join(f"{label:>10}" for _, label in _COLUMNS)
     rows = [f"  {label:7}" + "".join(f"{values[key]:10.3g}" for key, _ in _COLUMNS)
-            for label, values in (("truth", result.truth), ("input", result.input), ("output", result.output))]
+            for label, values in (("truth", result.truth), ("input", result.input),
+                                  ("output", result.output))]
     return "\n".join([head, header, *rows])
 
 
 def format_targets(targets: dict[str, dict[str, object]]) -> str:
     """One line per acceptance target."""
-    return "\n".join(f"  {name:24} {float(t['value']):9.3f}   target {t['target']:28} {'PASS' if t['pass'] else 'FAIL'}"
-                     for name, t in targets.items())
+    return "\n".join(f"  {name:24} {float(t['value']):9.3f}   target {t['target']:28} "
+                     f"{'PASS' if t['pass'] else 'FAIL'}" for name, t in targets.items())

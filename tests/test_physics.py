@@ -85,7 +85,9 @@ def test_stationary_character_leaning_outside_its_support_is_turned_upright(char
 
 
 def test_non_stationary_leaning_character_is_left_leaning(character: Character) -> None:
-    q_lean = on_floor(character, np.r_[character.neutral_q()[:4], np.radians(20.0), character.neutral_q()[5:]])
+    q_lean = character.neutral_q()
+    q_lean[4] = np.radians(20.0)
+    q_lean = on_floor(character, q_lean)
     optimiser = PhysicsOptimiser(character, 25.0)
     out = run(optimiser, [q_lean] * 30, MOVING_CONTACT)
     assert optimiser.report.corrected_frames == 0

@@ -34,7 +34,8 @@ def test_ground_truth_is_fitted_and_its_floor_calibrated(walk_clip: bench.BenchC
     heights = bench.contact_points(walk_clip.character, walk_clip.gt_q)[..., 2]
     assert np.percentile(heights.min(axis=1), 10) == pytest.approx(0.0, abs=1e-9)
     assert walk_clip.times[1] - walk_clip.times[0] == pytest.approx(1.0 / bench.BENCH_FPS)
-    assert walk_clip.gt_q.shape[0] == pytest.approx(load_points(cmu_walk).times[-1] * bench.BENCH_FPS, abs=1.5)
+    duration = load_points(cmu_walk).times[-1]
+    assert walk_clip.gt_q.shape[0] == pytest.approx(duration * bench.BENCH_FPS, abs=1.5)
     assert 0.3 < walk_clip.gt_contacts.mean() < 0.8  # a walk: feet down most, not all, of the time
 
 
@@ -45,7 +46,8 @@ def test_the_input_carries_stage_one_errors(walk_clip: bench.BenchClip) -> None:
     assert metrics.jitter(noisy) > 3 * metrics.jitter(gt)
     keypoints = np.array([p.keypoints_2d for p in walk_clip.inputs])
     width, height = walk_clip.camera.image_size
-    inside = (keypoints[..., 0] > 0) & (keypoints[..., 0] < width) & (keypoints[..., 1] > 0) & (keypoints[..., 1] < height)
+    inside = ((keypoints[..., 0] > 0) & (keypoints[..., 0] < width)
+              & (keypoints[..., 1] > 0) & (keypoints[..., 1] < height))
     assert inside.mean() > 0.95
 
 
