@@ -267,6 +267,8 @@ def contacts_eval(
     except PhyscapError as error:
         raise fail(error) from error
     typer.echo(json.dumps(scores, indent=1) if as_json else format_scores(scores))
+
+
 physics_app = typer.Typer(help="Stage III: physics-based pose optimisation.", no_args_is_help=True)
 app.add_typer(physics_app, name="physics")
 
