@@ -21,8 +21,11 @@ $(STAMP): pyproject.toml Makefile
 
 install: $(STAMP)
 
+# The main job on a fresh machine: capture the shipped sample (real CMU mocap seen by a
+# known camera, as recorded keypoints) and export it as USD, with its run report.
 demo: install
-	$(VENV)/bin/physcap character
+	mkdir -p out
+	$(VENV)/bin/physcap capture assets/samples/cmu_09_12_keypoints.npz --export out/demo.usda --report out/demo-report.json
 
 test: install
 	$(PY) -m pytest -q

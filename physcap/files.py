@@ -10,6 +10,13 @@ from pathlib import Path
 from .errors import ConfigError
 
 
+def _creation_mode() -> int:
+    """The mode ``open`` would give a new file (0o666 less the umask); mkstemp's is 0o600."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 def write_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to a temporary file beside ``path``, then rename it over ``path``."""
     write_atomic_group({Path(path): data})
@@ -19,6 +26,7 @@ def write_atomic_group(files: Mapping[Path, bytes]) -> None:
     """Write files that belong together (a .gltf and its .bin) as ``write_atomic`` does, each to
     a temporary file first; only once all are written are they renamed into place."""
     staged: list[tuple[Path, Path]] = []
+    mode = _creation_mode()
     try:
         for path, data in files.items():
             path = Path(path)
@@ -31,6 +39,7 @@ def write_atomic_group(files: Mapping[Path, bytes]) -> None:
             staged.append((Path(tmp), path))
             with os.fdopen(fd, "wb") as handle:
                 handle.write(data)
+                os.fchmod(handle.fileno(), mode)
         for tmp, path in staged:
             os.replace(tmp, path)
     except BaseException:

@@ -7,10 +7,11 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Generic, TypeVar
+from typing import Generic, ParamSpec, TypeVar
 
 import numpy as np
 
+P = ParamSpec("P")
 T = TypeVar("T")
 U = TypeVar("U")
 
@@ -33,16 +34,16 @@ class StageStats:
         return {"median_ms": float(np.median(ms)), "p95_ms": float(np.percentile(ms, 95)), "count": len(ms)}
 
 
-class Timed(Generic[T, U]):
+class Timed(Generic[P, U]):
     """Wraps a stage's ``process`` so every call is timed into ``stats``."""
 
-    def __init__(self, name: str, process: Callable[[T], U]) -> None:
+    def __init__(self, name: str, process: Callable[P, U]) -> None:
         self.stats = StageStats(name)
         self._process = process
 
-    def __call__(self, packet: T) -> U:
+    def __call__(self, *args: P.args, **kwargs: P.kwargs) -> U:
         start = time.perf_counter()
-        result = self._process(packet)
+        result = self._process(*args, **kwargs)
         self.stats.add(time.perf_counter() - start)
         return result
 

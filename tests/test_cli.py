@@ -64,3 +64,16 @@ def test_keypoints_command_records_a_folder_and_refuses_bad_video(tmp_path: Path
     result = physcap("keypoints", str(broken), "-o", str(tmp_path / "none.npz"))
     assert result.returncode == 2 and "cannot decode any frame" in result.stderr
     assert not (tmp_path / "none.npz").exists()
+
+
+def test_written_files_get_the_usual_permissions(tmp_path: Path) -> None:
+    import os
+
+    from physcap.files import write_atomic
+
+    umask = os.umask(0o022)
+    try:
+        write_atomic(tmp_path / "a.txt", b"x")
+    finally:
+        os.umask(umask)
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o644

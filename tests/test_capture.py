@@ -1,0 +1,114 @@
+"""``physcap capture`` driven as a user would, on real data and on bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from shared_paths import DATA
+
+import exporters
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "assets" / "samples" / "cmu_09_12_keypoints.npz"
+VIDEO = DATA / "video" / "pose2sim_balancing_cam01.mp4"
+
+
+def physcap(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "physcap", *args], capture_output=True, text=True, timeout=300,
+                          cwd=ROOT)
+
+
+def write_video(path: Path, frames: list[np.ndarray], fps: float = 30.0) -> None:
+    height, width = frames[0].shape[:2]
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+    for frame in frames:
+        writer.write(frame)
+    writer.release()
+
+
+def test_capture_of_recorded_keypoints_writes_every_output(tmp_path: Path) -> None:
+    outputs = [tmp_path / name for name in ("anim.usda", "anim.bvh", "anim.json", "anim.glb")]
+    report_path = tmp_path / "report.json"
+    args = ["capture", str(SAMPLE), "--report", str(report_path), "--plots", str(tmp_path / "grf.png")]
+    for path in outputs:
+        args += ["--export", str(path)]
+    result = physcap(*args)
+    assert result.returncode == 0, result.stderr
+    report = json.loads(report_path.read_text())
+    assert report["input"]["frames"] == 480 and report["input"]["frames_without_person"] == 0
+    for path in outputs:
+        clip = exporters.load(path)
+        assert clip.n_frames == 480 and clip.fps == pytest.approx(30.0, rel=1e-3)
+    assert set(report["stages_ms"]) == {"fit", "contacts", "physics"}
+    final, stage1 = report["plausibility"]["final"], report["plausibility"]["stage1"]
+    assert final["pnp"] >= 0.98 and final["pnp"] >= stage1["pnp"]
+    assert final["foot_skating_m_per_s"] < stage1["foot_skating_m_per_s"]
+    assert report["physics"]["fallback_frames"] == 0
+    assert (tmp_path / "grf.png").read_bytes()[:4] == b"\x89PNG"
+    # The exported motion is the capture's: the root walks where the mocap walked (metres).
+    clip = exporters.load(tmp_path / "anim.usda")
+    travelled = np.ptp(clip.root_positions[:, :2], axis=0).max()
+    assert 1.0 < travelled < 10.0
+
+
+def test_capture_of_a_real_video_with_a_person_leaving(tmp_path: Path) -> None:
+    source = cv2.VideoCapture(str(VIDEO))
+    frames = []
+    while len(frames) < 50:
+        ok, image = source.read()
+        assert ok
+        frames.append(cv2.resize(image, (360, 640), interpolation=cv2.INTER_AREA))
+    for k in range(32, 40):  # the person is gone for eight frames
+        frames[k] = np.zeros_like(frames[k])
+    video = tmp_path / "balance.mp4"
+    write_video(video, frames, fps=60.0)
+    report_path, preview = tmp_path / "report.json", tmp_path / "preview.mp4"
+    result = physcap("capture", str(video), "--export", str(tmp_path / "anim.usdc"), "--report", str(report_path),
+                     "--preview", str(preview), "--height", "1.7")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(report_path.read_text())
+    assert report["input"]["frames"] == 50
+    assert 8 <= report["input"]["frames_without_person"] <= 12
+    assert "detect" in report["stages_ms"]
+    clip = exporters.load(tmp_path / "anim.usdc")
+    assert clip.n_frames == 50 and np.all(np.isfinite(clip.root_positions))
+    assert cv2.VideoCapture(str(preview)).read()[0]
+
+
+@pytest.mark.parametrize("case", ["unreadable", "empty", "truncated", "no person", "missing webcam",
+                                  "unwritable output", "unknown format"])
+def test_bad_input_fails_cleanly_and_writes_nothing(tmp_path: Path, case: str) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    export = out / "anim.usda"
+    source = tmp_path / "clip.mp4"
+    args = ["capture", str(source)]
+    if case == "unreadable":
+        source.write_bytes(b"this is not a video" * 100)
+    elif case == "empty":
+        source.write_bytes(b"")
+    elif case == "truncated":
+        data = VIDEO.read_bytes()
+        source.write_bytes(data[: len(data) // 3])
+    elif case == "no person":
+        write_video(source, [np.full((240, 320, 3), 90, np.uint8)] * 20)
+    elif case == "missing webcam":
+        args = ["capture", "--camera", "57"]
+    elif case == "unwritable output":
+        source = VIDEO
+        args = ["capture", str(source)]
+        export = out / "missing" / "anim.usda"
+    elif case == "unknown format":
+        source = VIDEO
+        args = ["capture", str(source)]
+        export = out / "anim.fbx"
+    result = physcap(*args, "--export", str(export), "--report", str(out / "report.json"))
+    assert result.returncode == 2, (result.stdout, result.stderr)
+    assert "\nerror: " in "\n" + result.stderr and "Traceback" not in result.stderr
+    assert list(out.iterdir()) == []
