@@ -234,7 +234,8 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
                 streamer.send(pose.t, len(track.times), pose.q[:3], _quaternions(character, pose.q),
                               pose.contacts, pose.contact_forces)
                 stream_stats.add(time.perf_counter() - sent)
-            track.latencies.append(time.perf_counter() - arrival)
+            if len(track.times) >= len(warmup):  # the warm-up frames wait for calibration once
+                track.latencies.append(time.perf_counter() - arrival)
             _keep(track, kinematic.q, pose, state.probabilities)
             if preview is not None:
                 _preview_frame(preview, painter, character, intrinsics, T_camera_world, frame, kinematic.q, pose)
@@ -365,7 +366,9 @@ def _report(inputs: _Inputs, options: CaptureOptions, calibration: Calibration, 
                   "T_world_camera": calibration.T_world_camera.tolist()},
         "stages_ms": {s.name: s.summary() for s in stats},
         "fps": n / wall if wall > 0 else 0.0,
-        "latency_ms": {"median": float(np.median(latencies)), "p95": float(np.percentile(latencies, 95))},
+        "latency_ms": {"median": float(np.median(latencies)) if latencies.size else 0.0,
+                       "p95": float(np.percentile(latencies, 95)) if latencies.size else 0.0,
+                       "frames": int(latencies.size)},
         "physics": {"frames": physics_stage.report.frames, "corrected_frames": physics_stage.report.corrected_frames,
                     "fallback_frames": physics_stage.report.fallback_frames,
                     "fallbacks": dict(physics_stage.report.fallbacks)},
