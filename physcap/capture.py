@@ -34,7 +34,8 @@ from .kinematic_fit import KinematicFitter
 from .metrics import foot_skating, jitter, non_penetration
 from .physics import PhysicsOptimiser
 from .preview import PreviewWriter, SkeletonPainter, plot_contacts_and_forces
-from .records import CONTACT_NAMES, Frame, Keypoints
+from .geometry import matrix_to_quat
+from .records import CONTACT_NAMES, Clip, Frame, Keypoints
 from .sources import open_source
 from .timing import StageStats, Timed, produce_in_background
 
@@ -62,6 +63,8 @@ class CaptureOptions:
     report: Path | None = None
     live: bool = False  # pace a file at its frame rate and drop late frames, like a camera
     calibration_frames: int = 30
+    rig: Path | None = None  # retarget every frame onto this rig (BVH, USD, glTF or a rig description)
+    rig_map: str | None = None  # a preset name or a map file; None: suggested from the rig's joint names
 
 
 @dataclass
@@ -82,6 +85,8 @@ class _Track:
     probabilities: list[FloatArray] = field(default_factory=list)
     contacts: list[NDArray[np.bool_]] = field(default_factory=list)
     forces: list[FloatArray] = field(default_factory=list)
+    rig_roots: list[FloatArray] = field(default_factory=list)
+    rig_rotations: list[FloatArray] = field(default_factory=list)
     latencies: list[float] = field(default_factory=list)
     no_person: int = 0
     dropped: int = 0
@@ -216,8 +221,11 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
         contacts = Timed("contacts", ContactDetector().process)
         physics_stage = PhysicsOptimiser(character, inputs.fps)
         physics = Timed("physics", physics_stage.process)
+        retarget = _retargeter(options, inputs.fps)
+        output_skeleton = character.skeleton if retarget is None else retarget.target.rig.skeleton
+        retarget_stage = None if retarget is None else Timed("retarget", retarget.process_frame)
         if options.stream is not None:
-            streamer = _open_streamer(options, character.skeleton)
+            streamer = _open_streamer(options, output_skeleton)
         painter = SkeletonPainter(character)
         if options.preview is not None:
             preview = PreviewWriter(options.preview, inputs.fps, inputs.size)
@@ -229,10 +237,14 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
             kinematic = fitter(keypoints)
             state = contacts(keypoints)
             pose = physics(kinematic, state)
+            root, rotations = pose.q[:3], matrix_to_quat(character.local_rotations(pose.q)[0])
+            if retarget_stage is not None:
+                root, rotations = retarget_stage(root, rotations, pose.contacts)
+                track.rig_roots.append(root)
+                track.rig_rotations.append(rotations)
             if streamer is not None:
                 sent = time.perf_counter()
-                streamer.send(pose.t, len(track.times), pose.q[:3], _quaternions(character, pose.q),
-                              pose.contacts, pose.contact_forces)
+                streamer.send(pose.t, len(track.times), root, rotations, pose.contacts, pose.contact_forces)
                 stream_stats.add(time.perf_counter() - sent)
             if len(track.times) >= len(warmup):  # the warm-up frames wait for calibration once
                 track.latencies.append(time.perf_counter() - arrival)
@@ -243,7 +255,9 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
                 on_frame(len(track.times), inputs.frame_count)
         _check_complete(spec, inputs, track)
         wall = time.perf_counter() - started
-        clip = character.clip(np.array(track.times), np.array(track.q_phys), np.array(track.contacts))
+        times, contacts_used = np.array(track.times), np.array(track.contacts)
+        clip = character.clip(times, np.array(track.q_phys), contacts_used) if retarget is None else Clip(
+            output_skeleton, times, np.array(track.rig_roots), np.array(track.rig_rotations), contacts_used)
         written: list[Path] = []
         for path in options.exports:
             written += exporters.save(clip, path)
@@ -255,7 +269,8 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
             plot_contacts_and_forces(options.plots, clip.times, np.array(track.probabilities),
                                      np.array(track.contacts), np.array(track.forces), character.mass * 9.81)
             written.append(options.plots)
-        stages = [s for s in (getattr(inputs, "detect", None), fitter, contacts, physics) if s is not None]
+        stages = [s for s in (getattr(inputs, "detect", None), fitter, contacts, physics, retarget_stage)
+                  if s is not None]
         report = _report(inputs, options, calibration, camera_source, track, stages, stream_stats,
                          physics_stage, character, wall)
         if options.report is not None:
@@ -309,10 +324,16 @@ def _keep(track: _Track, q_kin: FloatArray, pose, probabilities: FloatArray) -> 
     track.forces.append(pose.contact_forces)
 
 
-def _quaternions(character, q: FloatArray) -> FloatArray:
-    from .geometry import matrix_to_quat
+def _retargeter(options: CaptureOptions, fps: float):
+    """The live retargeter onto ``options.rig``, or None."""
+    if options.rig is None:
+        return None
+    from retarget.mapping import load_mapping
+    from retarget.rig import load_rig
+    from retarget.solve import Retargeter
 
-    return matrix_to_quat(character.local_rotations(q)[0])
+    rig_map = load_mapping(options.rig_map) if options.rig_map else None
+    return Retargeter(load_rig(options.rig), rig_map, fps=fps)
 
 
 def _open_streamer(options: CaptureOptions, skeleton):

@@ -188,6 +188,9 @@ def capture(
     plots: Annotated[Path | None, typer.Option(help="Write contact and ground-force plots (.png).")] = None,
     report: Annotated[Path | None, typer.Option(help="Write the run report (.json).")] = None,
     live: Annotated[bool, typer.Option(help="Play a file at its frame rate, as a live source.")] = False,
+    rig: Annotated[Path | None, typer.Option(help="Retarget onto this rig (BVH, USD, glTF, .toml/.json) as "
+                                                 "frames come; exports and the stream carry the rig.")] = None,
+    map: Annotated[str | None, typer.Option(help="Joint map for --rig: a preset name or a map file.")] = None,
 ) -> None:
     """Capture motion from a video, a webcam or recorded keypoints, and export it."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -202,7 +205,8 @@ def capture(
         spec = f"webcam:{camera}" if camera is not None else str(source)
         floor_option: str | Path = floor if floor in ("auto", "unknown") else Path(floor)
         options = CaptureOptions(tuple(export or ()), stream, stream_format, height, mass, fov, intrinsics,
-                                 floor_option, preview, plots, report, live or camera is not None)
+                                 floor_option, preview, plots, report, live or camera is not None,
+                                 rig=rig, rig_map=map)
         columns = [TextColumn("capture"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
                    TimeRemainingColumn()]
         with Progress(*columns, transient=True) as bar:

@@ -112,3 +112,30 @@ def test_bad_input_fails_cleanly_and_writes_nothing(tmp_path: Path, case: str) -
     assert result.returncode == 2, (result.stdout, result.stderr)
     assert "\nerror: " in "\n" + result.stderr and "Traceback" not in result.stderr
     assert list(out.iterdir()) == []
+
+
+def test_capture_streams_and_retargets_as_it_goes(tmp_path: Path) -> None:
+    from physcap.stream.transport import Receiver, Recorder
+    from retarget.reference import reference_rig
+    from retarget.rig import description_from_rig
+
+    rig = tmp_path / "mixamo.json"
+    rig.write_text(json.dumps(description_from_rig(reference_rig("mixamo"), up="y", metres_per_unit=0.01)))
+    with Receiver(0, "127.0.0.1", "own") as receiver:
+        port = receiver.address[1]
+        process = subprocess.Popen(
+            [sys.executable, "-m", "physcap", "capture", str(SAMPLE), "--stream", f"127.0.0.1:{port}",
+             "--rig", str(rig), "--map", "mixamo", "--export", str(tmp_path / "rig.bvh")],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        recorder = Recorder()
+        while process.poll() is None:
+            for message in receiver.receive(timeout=0.2):
+                recorder.add(message)
+        for message in receiver.receive(timeout=0.5):  # what arrived as the process ended
+            recorder.add(message)
+        assert process.returncode == 0, process.stderr.read()
+    streamed = recorder.clip()
+    exported = exporters.load(tmp_path / "rig.bvh")
+    assert streamed.skeleton.names == reference_rig("mixamo").names
+    assert streamed.n_frames >= 470  # loopback: nothing lost but, at most, a few frames at the end
+    np.testing.assert_allclose(streamed.root_positions, exported.root_positions[: streamed.n_frames], atol=1e-3)

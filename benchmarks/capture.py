@@ -1,0 +1,92 @@
+"""Capture benchmark: end-to-end speed against the CNN alone, memory, latency, plausibility.
+
+    PYTHONPATH=. python benchmarks/capture.py [VIDEO ...] [--skip-live]
+
+For each video (default: the real videos in ../shared/data/video), in one process:
+1. the CNN alone (decode + MediaPipe) over every frame: its fps;
+2. the whole pipeline (`physcap.capture.capture`, exporting USD): fps, the ratio to (1)
+   (target >= 0.9), resident memory over the clip (target: flat), Stage I vs final PNP and
+   foot skating (targets: final PNP >= 98 %, skating <= 30 % of Stage I's);
+3. live mode (the file played at its frame rate as a camera would deliver it): median and p95
+   latency from a frame's arrival to its exported pose (target: median <= 40 ms).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import numpy as np  # noqa: E402
+
+from physcap.capture import CaptureOptions, capture  # noqa: E402
+from physcap.detect import MediaPipePose  # noqa: E402
+from physcap.sources import open_source  # noqa: E402
+
+VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "video"
+PAGE = os.sysconf("SC_PAGE_SIZE")
+
+
+def resident_mb() -> float:
+    with open("/proc/self/statm") as statm:
+        return int(statm.read().split()[1]) * PAGE / 2**20
+
+
+def cnn_alone(video: Path) -> float:
+    with open_source(video) as frames, MediaPipePose() as detector:
+        start, n = time.perf_counter(), 0
+        for frame in frames:
+            detector.process(frame)
+            n += 1
+    return n / (time.perf_counter() - start)
+
+
+def run(video: Path, live: bool) -> None:
+    cnn_fps = cnn_alone(video)
+    memory: list[float] = []
+    with tempfile.TemporaryDirectory() as folder:
+        options = CaptureOptions(exports=(Path(folder) / "anim.usda",))
+        report = capture(str(video), options, lambda done, total: memory.append(resident_mb())).report
+        live_report = capture(str(video), CaptureOptions(exports=(Path(folder) / "live.usda",), live=True)).report \
+            if live else None
+    stage1, final = report["plausibility"]["stage1"], report["plausibility"]["final"]
+    tenth = len(memory) // 10
+    print(f"\n{video.name}: {report['input']['frames']} frames {report['input']['image_size']}, "  # noqa: T201
+          f"{report['input']['frames_without_person']} without a person; {report['floor']['description']}")
+    rows = [
+        ("CNN alone fps", f"{cnn_fps:.1f}"),
+        ("end-to-end fps", f"{report['fps']:.1f}  (ratio {report['fps'] / cnn_fps:.2f}, target >= 0.90)"),
+        ("stage medians ms", ", ".join(f"{k} {v['median_ms']:.2f} (p95 {v['p95_ms']:.2f})"
+                                      for k, v in report["stages_ms"].items())),
+        ("resident MB", f"after 10 % {memory[tenth]:.0f}, end {memory[-1]:.0f}, growth {memory[-1] - memory[tenth]:+.0f}"),
+        ("PNP stage I -> final", f"{stage1['pnp']:.1%} -> {final['pnp']:.1%}  (target >= 98 %)"),
+        ("foot skating m/s", f"{stage1['foot_skating_m_per_s']:.3f} -> {final['foot_skating_m_per_s']:.3f}  (ratio "
+                             f"{final['foot_skating_m_per_s'] / max(stage1['foot_skating_m_per_s'], 1e-9):.2f}, "
+                             "target <= 0.30)"),
+        ("jitter m", f"{stage1['jitter_m']:.4f} -> {final['jitter_m']:.4f}"),
+        ("physics fallbacks", str(report["physics"]["fallback_frames"])),
+    ]
+    if live_report is not None:
+        latency = live_report["latency_ms"]
+        rows.append(("live latency ms", f"median {latency['median']:.1f}, p95 {latency['p95']:.1f}  (target median "
+                                        f"<= 40); dropped {live_report['input']['frames_dropped_late']} late frames"))
+    for name, value in rows:
+        print(f"  {name:<22} {value}")  # noqa: T201
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("videos", nargs="*", type=Path)
+    parser.add_argument("--skip-live", action="store_true")
+    args = parser.parse_args()
+    for video in args.videos or sorted(VIDEOS.glob("*.mp4")):
+        run(video, not args.skip_live)
+
+
+if __name__ == "__main__":
+    main()
