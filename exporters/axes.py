@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from physcap.errors import ConfigError
-from physcap.geometry import R_ZUP_YUP, quat_to_matrix
+from physcap.geometry import R_ZUP_YUP, quat_multiply, quat_to_matrix
 from physcap.records import Clip, Skeleton
 
 FloatArray = NDArray[np.float64]
@@ -46,18 +46,6 @@ def rotate_quats(R: FloatArray, quat_xyzw: FloatArray) -> FloatArray:
     out = np.array(quat_xyzw, dtype=np.float64)
     out[..., :3] = out[..., :3] @ R.T
     return out
-
-
-def quat_multiply(a: FloatArray, b: FloatArray) -> FloatArray:
-    """Hamilton products ``a b`` of quat_xyzw arrays (..., 4), broadcast: the rotation ``b`` then ``a``."""
-    ax, ay, az, aw = np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0)
-    bx, by, bz, bw = np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0)
-    return np.stack([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ], axis=-1)
 
 
 def reframe(clip: Clip, R_new_old: FloatArray, scale: float) -> Clip:

@@ -20,9 +20,10 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from physcap.errors import ConfigError, FormatError
+from physcap.geometry import quat_multiply
 from physcap.records import Clip, Skeleton
 
-from .axes import from_file, frame_rate, quat_multiply, to_file
+from .axes import from_file, frame_rate, to_file
 
 FloatArray = NDArray[np.float64]
 

@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from ..errors import FormatError, RetargetError
+from ..geometry import quat_multiply
 from ..records import FloatArray, Skeleton
 from .protocol import MAX_DATAGRAM, StreamPose
 
@@ -86,18 +87,6 @@ CHARACTER_TPOSE: dict[str, tuple[float, float, float, float]] = {
 M_UNITY_WORLD: FloatArray = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 M_UNITY_WORLD.flags.writeable = False
 _IDENTITY = np.array([[0.0, 0.0, 0.0, 1.0]])
-
-
-def quat_multiply(a: NDArray, b: NDArray) -> NDArray:
-    """Hamilton products a * b of (..., 4) ``quat_xyzw`` arrays."""
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ], axis=-1)
 
 
 def quat_conjugate(q: NDArray) -> NDArray:
