@@ -10,9 +10,10 @@ For each BVH clip:
    correlated over time, root depth jitter along a virtual camera's axis, a floor offset, a
    lean towards the camera and occasional dropped frames (the last pose held). The noisy
    points are fitted with the same IK (Stage I's E_IK), and projected into the virtual camera
-   for Stage II's 2D input.
-3. contact flags from a pluggable ``ContactSource``; until Stage II's network is merged the
-   default is ``kinematic_stand_in_contacts``, which looks only at the noisy input.
+   for Stage II's 2D input (laid out as the ``physcap`` keypoint set).
+3. contact flags from a pluggable ``ContactSource``; the default, ``network_contacts``, is
+   Stage II's network (``ContactDetector``, frame by frame as live) on that 2D, re-laid as
+   MediaPipe-33 keypoints.
 4. Stage III (``PhysicsOptimiser``), timed on its own.
 5. the metrics of the input and of the output against the ground truth, side by side.
 """
@@ -32,11 +33,13 @@ from scipy.spatial.transform import Rotation
 from . import metrics
 from .body import BodyDimensions
 from .character import Character
+from .contacts import DEFAULT_WEIGHTS, ContactDetector
+from .conventions import MEDIAPIPE_33, PHYSCAP_POINTS, to_keypoint_set
 from .errors import ConfigError
 from .ik import PointTargets, initial_root, solve_lm
 from .mocap import MocapPoints, load_points
 from .physics import PhysicsConfig, PhysicsOptimiser
-from .records import ContactState, KinematicPose
+from .records import ContactState, Keypoints, KinematicPose
 
 FloatArray = NDArray[np.float64]
 
@@ -113,7 +116,7 @@ class BenchClip:
     times: FloatArray  # (F,) s at BENCH_FPS
     gt_q: FloatArray  # (F, 43)
     gt_contacts: NDArray[np.bool_]  # (F, 4) labels, CONTACT_NAMES
-    inputs: tuple[KinematicPose, ...]  # Stage I-like poses, 2D keypoints of the character's points
+    inputs: tuple[KinematicPose, ...]  # Stage I-like poses, 2D keypoints in the physcap set's order
     camera: VirtualCamera
 
 
@@ -223,7 +226,10 @@ def prepare_clip(path: Path, category: str, model: ErrorModel = ErrorModel()) ->
     camera = _virtual_camera(rng, positions[:, mocap.names.index("pelvis")].mean(axis=0), model)
     noisy = stage_one_points(rng, positions, mocap.names, camera, model)
     input_q = fit_sequence(character, mocap.names, noisy)
-    keypoints = camera.project(noisy)
+    # The 2D keypoints in the physcap set's order; points the mocap lacks get confidence 0.
+    layout = [mocap.names.index(n) if n in mocap.names else -1 for n in PHYSCAP_POINTS.names]
+    keypoints = camera.project(noisy)[:, np.maximum(layout, 0)]
+    confidence = (np.array(layout) >= 0).astype(np.float64)
     inputs: list[KinematicPose] = []
     held = 0
     for f, t in enumerate(times):
@@ -235,33 +241,24 @@ def prepare_clip(path: Path, category: str, model: ErrorModel = ErrorModel()) ->
             inputs.append(KinematicPose(t, previous.q, previous.keypoints_2d, previous.confidence,
                                         valid=False))
             continue
-        inputs.append(KinematicPose(t, input_q[f], keypoints[f], np.ones(len(mocap.names))))
+        inputs.append(KinematicPose(t, input_q[f], keypoints[f], confidence))
     return BenchClip(path.stem, category, character, times, gt_q, gt_contacts, tuple(inputs), camera)
 
 
-def kinematic_stand_in_contacts(clip: BenchClip, height: float = 0.08, speed: float = 0.8, span: int = 3,
-                                root_speed: float = 0.2, root_span: int = 8) -> list[ContactState]:
-    """STAND-IN for Stage II's network until it is merged: flags from the noisy kinematic input.
+def network_contacts(clip: BenchClip, weights: Path = DEFAULT_WEIGHTS) -> list[ContactState]:
+    """Stage II's flags for the clip: its network, frame by frame, on the input's 2D keypoints.
 
-    Causal, like the network (which sees the last frames' 2D keypoints): a point is in
-    contact when it is under ``height`` and its horizontal speed over the last ``span`` frames
-    is under ``speed``; stationary when the root's horizontal speed over the last
-    ``root_span`` frames is under ``root_speed``. It never looks at the ground truth.
+    Held (dropped) frames pass their held keypoints on, as a live Stage I would; the network
+    never sees the ground truth.
     """
-    qs = np.array([pose.q for pose in clip.inputs])
-    points = contact_points(clip.character, qs)
-
-    def speed_over(track: FloatArray, frames: int) -> FloatArray:
-        out = np.zeros(track.shape[:-1])
-        lag = min(frames, track.shape[0] - 1)
-        out[lag:] = np.linalg.norm(track[lag:, ..., :2] - track[:-lag, ..., :2], axis=-1) * BENCH_FPS / lag
-        out[:lag] = out[lag] if lag < track.shape[0] else 0.0
-        return out
-
-    flags = (points[..., 2] < height) & (speed_over(points, span) < speed)
-    stationary = speed_over(qs[:, :3], root_span) < root_speed
-    return [ContactState(pose.t, np.append(flags[f], stationary[f]).astype(np.float64))
-            for f, pose in enumerate(clip.inputs)]
+    detector = ContactDetector(weights)
+    size = clip.camera.image_size
+    states = []
+    for pose in clip.inputs:
+        keypoints = Keypoints(pose.t, PHYSCAP_POINTS.name, pose.keypoints_2d,
+                              np.zeros((pose.keypoints_2d.shape[0], 3)), pose.confidence, size)
+        states.append(detector.process(to_keypoint_set(keypoints, MEDIAPIPE_33)))
+    return states
 
 
 def _score(character: Character, qs: FloatArray, gt_joints: FloatArray,
@@ -287,7 +284,7 @@ def _score(character: Character, qs: FloatArray, gt_joints: FloatArray,
     }
 
 
-def run_clip(clip: BenchClip, contact_source: ContactSource = kinematic_stand_in_contacts,
+def run_clip(clip: BenchClip, contact_source: ContactSource = network_contacts,
              config: PhysicsConfig | None = None) -> ClipResult:
     """Stage III over one prepared clip and the metrics of its input and output."""
     character = clip.character
@@ -377,7 +374,7 @@ def evaluate(results: list[ClipResult]) -> dict[str, dict[str, object]]:
 
 
 def run_bench(mocap_dir: Path, clips: Sequence[str] | None = None,
-              contact_source: ContactSource = kinematic_stand_in_contacts,
+              contact_source: ContactSource = network_contacts,
               config: PhysicsConfig | None = None,
               progress: Callable[[ClipResult], None] | None = None) -> BenchReport:
     """Prepare and run every clip (default ``DEFAULT_CLIPS``) found in ``mocap_dir``."""

@@ -1,4 +1,4 @@
-"""The Stage III benchmark on a real CMU walk: preparation, the stand-in contacts, the metrics."""
+"""The Stage III benchmark on a real CMU walk: preparation, the network's contacts, the metrics."""
 
 from __future__ import annotations
 
@@ -73,14 +73,17 @@ def test_camera_projects_its_axis_to_the_image_centre(walk_clip: bench.BenchClip
     assert abs(camera.axis @ camera.R_world_camera[:, 0]) < 1e-12
 
 
-def test_stand_in_contacts_never_look_at_the_ground_truth(walk_clip: bench.BenchClip) -> None:
-    flags = bench.kinematic_stand_in_contacts(walk_clip)
+def test_network_contacts_come_from_the_2d_alone(walk_clip: bench.BenchClip) -> None:
+    flags = bench.network_contacts(walk_clip)
     scrambled = dataclasses.replace(walk_clip, gt_q=np.zeros_like(walk_clip.gt_q),
-                                    gt_contacts=~walk_clip.gt_contacts)
-    again = bench.kinematic_stand_in_contacts(scrambled)
+                                    gt_contacts=~walk_clip.gt_contacts,
+                                    inputs=tuple(dataclasses.replace(p, q=np.zeros_like(p.q))
+                                                 for p in walk_clip.inputs))
+    again = bench.network_contacts(scrambled)
     assert all(np.array_equal(a.probabilities, b.probabilities) for a, b in zip(flags, again))
     accuracy = np.mean([np.mean(s.contacts == g) for s, g in zip(flags, walk_clip.gt_contacts)])
     assert accuracy > 0.75
+    assert not any(s.stationary for s in flags[10:])  # a walk
 
 
 def test_stage_three_makes_the_walk_plausible_without_lag(walk_clip: bench.BenchClip) -> None:
