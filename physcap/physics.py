@@ -23,8 +23,13 @@ Per input frame, ``PhysicsOptimiser.process`` runs:
        of at most 12 variables in piqp);
    (e) semi-implicit Euler (Eq. 1).
 
-Frames that Stage I marks invalid (no person; pose held) are replaced by a constant-velocity
-prediction from the previous frames, so the body does not stop and then jump.
+Frames that Stage I marks invalid (no person; pose held) are replaced by a prediction at the
+smoothed input velocity, so the body does not stop and then jump (a one-frame velocity
+extrapolates Stage I's jitter: measured 0.16 m errors after three dropped frames).
+
+A flagged contact point is held (|tangential velocity| <= sigma) only near its kinematic
+position, and slides within that bound towards an anchor, the running mean of its kinematic
+positions since it was planted; points that only graze the floor are kept out of it but not held.
 
 Measured on the development machine (2 shared cores): the condensed solve costs about 55 us
 where a dense 43-variable piqp solve costs 115 us; a frame (4 steps) 1.1-1.8 ms.
@@ -67,11 +72,27 @@ class PhysicsConfig:
     friction: float = 0.8  # mu; the pyramid's half-width is mu / sqrt(2) (inner approximation)
     contact_height: float = 0.1  # psi, m: a flagged contact point counts only below this height
     tangential_speed: float = 0.1  # sigma, m/s: sliding allowed to a point in contact (not in the paper)
+    # A planted point's horizontal target (its anchor) is the mean of the kinematic point's
+    # positions since the plant began (a running mean, but each frame weighs at least
+    # anchor_rate, so a wrongly flagged moving foot is followed). The point slides towards it
+    # at up to sigma: at anchor_gain * distance, within the sigma bound (the box for the
+    # point's velocity narrows from [-sigma, sigma] at the anchor to the one speed sigma
+    # towards it when far). Without it, a foot stays wherever it landed, noise included
+    # (measured: standing ankles 10 mm worse than the input's).
+    anchor_rate: float = 0.1
+    anchor_gain: float = 10.0  # 1/s
+    # A flagged point farther than this from its kinematic position is not held: the flag is
+    # wrong (a spin on the ball of the foot, a shuffle) and holding it twists the leg apart
+    # (measured: 0.8 m ankle errors in a pirouette). Stage I's foot noise is a few cm.
+    release_distance: float = 0.15  # m, horizontal
     step: float = 0.01  # phi at 25 fps, s; at other rates n = round(1 / (fps * step)) steps of 1 / (fps * n)
-    # Eq. 5's feed-forward qddot_kin is a causal second difference of the input: one frame
-    # late and the noisiest term. Measured on the bench it raised e_smooth by a fifth, so it
-    # is scaled by this gain (1 = the paper's Eq. 5); qdot_kin is always fed forward.
-    kinematic_acceleration_gain: float = 0.0
+    # Eq. 5's feed-forward qddot_kin is the change of an exponentially smoothed input velocity
+    # (each frame weighs velocity_smoothing; the same velocity predicts frames Stage I dropped).
+    # The raw causal second difference is one frame late and the noisiest term: measured on
+    # the bench, gain 1 on it raised e_smooth by a fifth; without any feed-forward, fast limbs
+    # trail (PA-MPJPE 14.6 -> 18.0 mm on a walk). Gain 0.5 on the smoothed one: 16.4 mm.
+    kinematic_acceleration_gain: float = 0.5
+    velocity_smoothing: float = 0.5
     acceleration_weight: float = 1.0  # weight of |qddot - qddot_des|^2
     # Eq. 10's weights (the paper gives none): per unit of |qddot - qddot_des|^2, in
     # (rad/s^2 per N m)^2. The residual root wrench costs ten times a joint torque, so the
@@ -96,11 +117,12 @@ class PhysicsConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0.0):
                 raise ConfigError(f"physics setting {name} must be a finite non-negative number, got {value}")
-        for name in ("step", "acceleration_weight", "max_root_deviation"):
+        for name in ("step", "acceleration_weight", "max_root_deviation", "velocity_smoothing"):
             if getattr(self, name) <= 0.0:
                 raise ConfigError(f"physics setting {name} must be positive, got {getattr(self, name)}")
-        if self.correction_rate > 1.0 or self.penetration_recovery > 1.0:
-            raise ConfigError("correction_rate and penetration_recovery must lie in [0, 1]")
+        shares = ("correction_rate", "penetration_recovery", "anchor_rate", "velocity_smoothing")
+        if any(getattr(self, name) > 1.0 for name in shares):
+            raise ConfigError(f"{', '.join(shares)} must lie in [0, 1]")
 
 
 @dataclass(slots=True)
@@ -237,8 +259,11 @@ class PhysicsOptimiser:
         self._qdot = np.zeros(N_Q)
         self._q_kin_prev = np.zeros(N_Q)
         self._qdot_kin_prev = np.zeros(N_Q)
+        self._qdot_kin_smooth = np.zeros(N_Q)
         self._tilt = np.zeros(3)  # accumulated upright correction, rotation vector (rad)
         self._straighten = np.zeros(4)  # accumulated knee (l, r) and hip (l, r) straightening, rad
+        self._anchor = np.zeros((_N_CONTACTS, 2))  # planted points' horizontal targets, m
+        self._planted_frames = np.zeros(_N_CONTACTS)  # frames each point has been flagged, 0 if not
         self.report = PhysicsReport()
 
     # -- per frame ------------------------------------------------------------------------------
@@ -249,8 +274,8 @@ class PhysicsOptimiser:
         q_kin = np.array(pose.q)
         first = self._q is None
         if not first and not pose.valid:
-            # Stage I had no person (its pose is held or guessed): predict at constant velocity.
-            q_kin = self._q_kin_prev + self._qdot_kin_prev / self.fps
+            # Stage I had no person (its pose is held or guessed): predict at the smoothed velocity.
+            q_kin = self._q_kin_prev + self._qdot_kin_smooth / self.fps
         elif not first:  # unwrap the root yaw and roll so differences never jump by 2 pi
             q_kin[3:6] = self._q_kin_prev[3:6] + _wrap(q_kin[3:6] - self._q_kin_prev[3:6])
         q_kin = self._correct_pose(q_kin, contacts)
@@ -260,14 +285,31 @@ class PhysicsOptimiser:
         if self.report.frames == 2:
             self._qdot = qdot_kin.copy()
             self._qdot_kin_prev = qdot_kin
-        qddot_kin = (qdot_kin - self._qdot_kin_prev) * self.fps
+            self._qdot_kin_smooth = qdot_kin.copy()
+        smooth = self._qdot_kin_smooth + self.config.velocity_smoothing * (qdot_kin - self._qdot_kin_smooth)
+        qddot_kin = (smooth - self._qdot_kin_smooth) * self.fps
+        self._qdot_kin_smooth = smooth
+        held = self._update_anchors(q_kin, contacts.contacts)
         try:
-            result = self._simulate(q_kin, qdot_kin, qddot_kin, contacts.contacts)
+            result = self._simulate(q_kin, qdot_kin, qddot_kin, held)
         except SolverError as error:
             result = self._fall_back(q_kin, qdot_kin, str(error), pose.t)
         self._q_kin_prev, self._qdot_kin_prev = q_kin, qdot_kin
         q, qdot, used, forces, wrench, status = result
         return PhysicsPose(pose.t, q, qdot, used, forces, wrench, status)
+
+    def _update_anchors(self, q_kin: FloatArray, flags: NDArray[np.bool_]) -> NDArray[np.bool_]:
+        """The points held this frame (flagged, near their kinematic position); their anchors."""
+        model, data = self._model, self._data
+        pin.framesForwardKinematics(model, data, self._q)
+        simulated = np.array([data.oMf[i].translation[:2] for i in self._contact_ids])
+        pin.framesForwardKinematics(model, data, q_kin)
+        kinematic = np.array([data.oMf[i].translation[:2] for i in self._contact_ids])
+        held = flags & (np.linalg.norm(simulated - kinematic, axis=1) < self.config.release_distance)
+        self._planted_frames = np.where(held, self._planted_frames + 1.0, 0.0)
+        weight = np.maximum(1.0 / np.maximum(self._planted_frames, 1.0), self.config.anchor_rate)[:, None]
+        self._anchor += weight * (kinematic - self._anchor)
+        return held
 
     def _fall_back(self, q_kin: FloatArray, qdot_kin: FloatArray, reason: str, t: float) -> tuple:
         """Use the kinematic pose for this frame: log the first time per reason, count it."""
@@ -315,7 +357,8 @@ class PhysicsOptimiser:
         pin.updateFramePlacements(model, data)
         J = np.array([pin.getFrameJacobian(model, data, i, pin.LOCAL_WORLD_ALIGNED)[:3]
                       for i in self._contact_ids])
-        heights = np.array([data.oMf[i].translation[2] for i in self._contact_ids]) - self._radius
+        points = np.array([data.oMf[i].translation for i in self._contact_ids])
+        heights = points[:, 2] - self._radius
         velocity = J @ qdot  # (4, 3) contact point velocities
         # Height after the step if the accelerations were zero: the points' velocity-product
         # acceleration (dJ/dt qdot) matters when a leg swings fast (about 5 mm in running).
@@ -324,7 +367,8 @@ class PhysicsOptimiser:
                           for i in self._contact_ids])
         coasting = heights + dt * velocity[:, 2] + 0.5 * dt * dt * drift[:, 2]
         touching = np.minimum(heights, coasting) <= 0.0
-        in_contact = (flags & (heights < cfg.contact_height)) | touching
+        planted = flags & (heights < cfg.contact_height)
+        in_contact = planted | touching
         M = pin.crba(model, data, q)
         M[self._lower_triangle] = M.T[self._lower_triangle]
         c = pin.nonLinearEffects(model, data, q, qdot)
@@ -345,7 +389,8 @@ class PhysicsOptimiser:
             qddot = dpotrs(factor, qddot_des - MW @ h, lower=1)[0]
             if k:
                 qddot = self._constrain_contacts(factor, qddot, Jc, velocity[in_contact], heights[in_contact],
-                                                 drift[in_contact])
+                                                 drift[in_contact], planted[in_contact],
+                                                 self._anchor[in_contact] - points[in_contact, :2])
             # A free point that these accelerations would drive into the floor is a contact too.
             landing = ~in_contact & (coasting + dt * dt * (J[:, 2] @ qddot) < 0.0)
             if not landing.any():
@@ -366,7 +411,8 @@ class PhysicsOptimiser:
         return lam
 
     def _constrain_contacts(self, factor: FloatArray, qddot_free: FloatArray, Jc: FloatArray,
-                            velocity: FloatArray, heights: FloatArray, drift: FloatArray) -> FloatArray:
+                            velocity: FloatArray, heights: FloatArray, drift: FloatArray,
+                            planted: NDArray[np.bool_], to_anchor: FloatArray) -> FloatArray:
         """Eq. 10's contact constraints on the next step's velocity, condensed onto their rows.
 
         With A = Jc and Y = H^-1 A^T, S = A Y, every qddot = qddot_free + Y S^-1 (v - v_free)
@@ -377,7 +423,13 @@ class PhysicsOptimiser:
         k = heights.shape[0]
         lower_speed = np.empty((k, 3))
         upper_speed = np.empty((k, 3))
-        lower_speed[:, :2], upper_speed[:, :2] = -cfg.tangential_speed, cfg.tangential_speed
+        # Only points Stage II flags are held to sigma: a swinging foot that grazes the floor
+        # must not be dragged to a stop by it (measured: ankles left 0.3 m behind on a walk).
+        # A planted point's box is [-sigma, sigma] shifted towards its anchor, and kept in it.
+        sigma = cfg.tangential_speed
+        towards = np.clip(cfg.anchor_gain * to_anchor, -sigma, sigma)
+        lower_speed[:, :2] = np.where(planted[:, None], np.maximum(2.0 * towards - sigma, -sigma), -np.inf)
+        upper_speed[:, :2] = np.where(planted[:, None], np.minimum(2.0 * towards + sigma, sigma), np.inf)
         # Above the floor: do not cross it within the step; below: come back up by a share of the depth.
         target = np.where(heights >= 0.0, 0.0, (1.0 - cfg.penetration_recovery) * heights)
         lower_speed[:, 2] = (target - heights) / dt

@@ -114,7 +114,7 @@ def test_contact_forces_lie_in_their_friction_cones(character: Character) -> Non
 def test_foot_in_contact_slides_at_most_sigma_per_time(character: Character) -> None:
     q0 = character.neutral_q()
     fps = 25.0
-    slide = [q0 + np.r_[0.02 * f, np.zeros(42)] for f in range(20)]  # the input glides at 0.5 m/s
+    slide = [q0 + np.r_[0.012 * f, np.zeros(42)] for f in range(12)]  # the input glides at 0.3 m/s
     optimiser = PhysicsOptimiser(character, fps)
     out = run(optimiser, slide, MOVING_CONTACT)
     feet = np.array([character.contact_points(o.q) for o in out])
@@ -122,10 +122,23 @@ def test_foot_in_contact_slides_at_most_sigma_per_time(character: Character) -> 
     step = np.linalg.norm(np.diff(feet[..., :2], axis=0), axis=-1)
     both = in_contact[1:] & in_contact[:-1]
     sigma = optimiser.config.tangential_speed
-    assert both.sum() > 50
+    assert both.sum() > 30
     # n steps of at most sigma * phi each; the bound holds to first order in phi.
     assert step[both].max() <= 1.05 * optimiser.n_steps * sigma * optimiser.dt
-    assert out[-1].q[0] > 0.1  # the body still followed (leaning), not held
+    assert out[-1].q[0] > 0.05  # the body still followed (leaning), not held
+    lag = np.linalg.norm(feet[-1, :, :2] - character.contact_points(slide[-1])[:, :2], axis=1)
+    assert np.all(lag < optimiser.config.release_distance)
+
+
+def test_flagged_foot_left_far_behind_by_the_input_is_let_go(character: Character) -> None:
+    q0 = character.neutral_q()
+    slide = [q0 + np.r_[0.04 * f, np.zeros(42)] for f in range(25)]  # 1 m/s: no foot could be planted
+    optimiser = PhysicsOptimiser(character, 25.0)
+    out = run(optimiser, slide, MOVING_CONTACT)
+    assert all(o.status == "ok" for o in out)
+    lag = np.linalg.norm(character.contact_points(out[-1].q)[:, :2] - character.contact_points(slide[-1])[:, :2],
+                         axis=1)
+    assert np.all(lag < optimiser.config.release_distance + 0.05)  # it follows instead of being held
 
 
 def test_feet_below_the_floor_are_brought_back_up(character: Character) -> None:
