@@ -105,7 +105,10 @@ class PhysicsConfig:
     # and mostly come from Stage I's depth jitter; weighted fully, the pyramid meets them by
     # inflating normal forces (measured: 1.35 body weights standing still instead of 0.95).
     grf_horizontal_weight: float = 0.3
-    grf_torque_weight: float = 1.0  # the torque rows (N m)
+    # The torque rows (N m): met fully, the fit leans on one foot to make the root's angular
+    # PD torque and the body tilts with it (measured with Stage II's flags: MPJPE up to 1.22
+    # of the input's at 1.0, 1.13 at 0.3; walking force peaks rise a little, 1.93 -> 2.26 BW).
+    grf_torque_weight: float = 0.3
     penetration_recovery: float = 0.5  # share of a point's depth below the floor undone per step
     support_margin: float = 0.05  # m; contact points lie on the feet's centre line, the soles are wider
     correction_rate: float = 0.1  # each correction step adds this share of the remaining angle

@@ -354,6 +354,7 @@ def evaluate(results: list[ClipResult]) -> dict[str, dict[str, object]]:
 
     standing = [r.forces["standing_mean_bw"] for r in results if r.category == "standing"]
     lags = [r.output["lag_frames"] for r in results]
+    # A walk's peak: the 95th percentile of its per-frame vertical force over frames with a foot down.
     walking = [r.forces["supported_p95_bw"] for r in results if r.category == "walking"]
     values = {
         "pnp_min": (min(r.output["pnp"] for r in results), ">= 98 %", lambda v: v >= 98.0),
@@ -364,8 +365,10 @@ def evaluate(results: list[ClipResult]) -> dict[str, dict[str, object]]:
                             "<= 1.0 of input (every clip)", lambda v: v <= 1.0),
         "lag_frames_max_abs": (max((abs(lag) for lag in lags if np.isfinite(lag)), default=float("nan")),
                                "0 frames (moving clips)", lambda v: v == 0),
-        "standing_force_bw": (float(np.mean(standing)) if standing else float("nan"), "1 +- 0.15 BW",
-                              lambda v: abs(v - 1.0) <= 0.15),
+        # The standing clip whose mean vertical force (over its frames standing still) is
+        # farthest from body weight: every standing clip must hold it within 15 %.
+        "standing_force_bw": (max(standing, key=lambda v: abs(v - 1.0)) if standing else float("nan"),
+                              "1 +- 0.15 BW (every clip)", lambda v: abs(v - 1.0) <= 0.15),
         "walking_peak_force_bw": (float(np.max(walking)) if walking else float("nan"), "1.0 .. 1.5 BW",
                                   lambda v: 1.0 <= v <= 1.5),
         "fps_median": (float(np.median([r.fps for r in results])), ">= 500", lambda v: v >= 500.0),
