@@ -56,9 +56,10 @@ ANCHOR_RADIUS = 0.03  # m
 TOUCHDOWN_SPEED = 0.06  # m/s
 MIN_CONTACT = 0.05  # s
 MIN_GAP = 0.10  # s
-ROOT_WINDOW = 0.25  # s
+ANCHOR_RISE = 0.01  # m
+ROOT_WINDOW = 0.50  # s
 STATIONARY_SPEED = 0.15  # m/s, phi_v
-MIN_STATE = 0.25  # s
+MIN_STATE = 0.50  # s
 
 # The paper's rules as written, kept to measure what the robust rules change.
 PAPER_CONTACT_SPEED = 0.05  # m/s
@@ -129,10 +130,11 @@ def floor_reference(points: FloatArray, fps: float) -> FloatArray:
     return np.concatenate((by_type, by_type))
 
 
-def _grow_anchored(core: BoolArray, low: BoolArray, xy: FloatArray, speed: FloatArray) -> BoolArray:
-    """Extend each run of ``core`` (F,) that reaches ``TOUCHDOWN_SPEED`` over neighbouring ``low`` frames whose horizontal
-    position ``xy`` (F, 2) stays within ``ANCHOR_RADIUS`` of the run's end point while the
-    ``speed`` (F,) keeps rising away from the run (the foot landing or taking off)."""
+def _grow_anchored(core: BoolArray, low: BoolArray, position: FloatArray, speed: FloatArray) -> BoolArray:
+    """Extend each run of ``core`` (F,) that reaches ``TOUCHDOWN_SPEED`` over neighbouring ``low``
+    frames whose horizontal position (``position`` (F, 3)) stays within ``ANCHOR_RADIUS`` of the
+    run's end point, and whose height stays within ``ANCHOR_RISE`` above it, while the ``speed``
+    (F,) keeps rising away from the run (the foot landing or taking off)."""
     grown = core.copy()
     edges = np.flatnonzero(np.diff(core.astype(np.int8))) + 1
     bounds = np.concatenate(([0], edges, [core.size]))
@@ -143,7 +145,8 @@ def _grow_anchored(core: BoolArray, low: BoolArray, xy: FloatArray, speed: Float
             t = anchor + step
             while (
                 t != stop and low[t] and speed[t] >= speed[t - step]
-                and np.hypot(*(xy[t] - xy[anchor])) < ANCHOR_RADIUS
+                and np.hypot(*(position[t, :2] - position[anchor, :2])) < ANCHOR_RADIUS
+                and position[t, 2] - position[anchor, 2] < ANCHOR_RISE
             ):
                 grown[t] = True
                 t += step
@@ -156,7 +159,7 @@ def label_contacts(points: np.ndarray, fps: float) -> np.ndarray:
     speed = np.linalg.norm(smoothed_velocity(points, fps, SPEED_WINDOW)[..., :2], axis=-1)
     low = points[..., 2] < floor_reference(points, fps) + HEIGHT_MARGIN
     core = (speed < CONTACT_SPEED) & low
-    grown = np.stack([_grow_anchored(core[:, j], low[:, j], points[:, j, :2], speed[:, j]) for j in range(4)], axis=1)
+    grown = np.stack([_grow_anchored(core[:, j], low[:, j], points[:, j], speed[:, j]) for j in range(4)], axis=1)
     return keep_long_runs(grown, int(round(MIN_CONTACT * fps)), int(round(MIN_GAP * fps)))
 
 
@@ -165,7 +168,7 @@ def label_stationary(root: np.ndarray, fps: float) -> np.ndarray:
     root = np.asarray(root, dtype=np.float64)
     if root.ndim != 2 or root.shape[1] != 3 or root.shape[0] < 2:
         raise FormatError(f"root track: expected shape (F >= 2, 3), got {root.shape}")
-    speed = np.linalg.norm(smoothed_velocity(root, fps, ROOT_WINDOW), axis=-1)
+    speed = np.linalg.norm(smoothed_velocity(root, fps, ROOT_WINDOW)[:, :2], axis=-1)
     min_len = int(round(MIN_STATE * fps))
     return keep_long_runs(speed < STATIONARY_SPEED, min_len, min_len)
 

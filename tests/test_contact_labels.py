@@ -67,16 +67,22 @@ def test_short_runs_are_absorbed() -> None:
     np.testing.assert_array_equal(kept, [1, 1, 1, 1, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0])
 
 
-def test_stationary_root_and_a_jump_apex() -> None:
+def test_stationary_is_about_horizontal_root_motion() -> None:
     fps = 120.0
-    t = np.arange(360) / fps
-    root = np.zeros((360, 3)) + [0.0, 0.0, 0.9]
-    root[:, 2] += 0.002 * np.sin(2 * np.pi * 3 * t)  # sway
+    t = np.arange(480) / fps
+    root = np.zeros((480, 3)) + [0.0, 0.0, 0.9]
+    root[:, :2] += 0.005 * np.sin(2 * np.pi * 1.5 * t)[:, None]  # sway
     assert cl.label_stationary(root, fps).all()
-    hop = np.where((t > 1) & (t < 1.6), 1.5 * (t - 1) - 0.5 * 9.81 * (t - 1) ** 2, 0.0)
+    # A hop in place (or a squat) moves the root up and down, not from place to place.
+    hop = np.where((t > 1) & (t < 1.3), 1.5 * (t - 1) - 0.5 * 9.81 * (t - 1) ** 2, 0.0)
     root[:, 2] = 0.9 + np.maximum(hop, 0.0)
+    assert cl.label_stationary(root, fps).all()
+    # A slow walk (0.3 m/s) from 2 s on is not stationary; a step lasting 0.2 s is absorbed.
+    walking = np.where(t > 2.0, 0.3 * (t - 2.0), 0.0)
+    step = 0.06 * np.clip((t - 1.0) / 0.2, 0.0, 1.0)
+    root[:, 0] = walking + step
     labels = cl.label_stationary(root, fps)
-    assert not labels[(t > 1.05) & (t < 1.25)].any()  # the apex at 1.15 s is not a rest
+    assert labels[t < 1.7].all() and not labels[t > 2.4].any()
 
 
 def test_bad_shapes_raise() -> None:
