@@ -1,6 +1,7 @@
 """Stage II benchmark: per-frame inference cost (one thread), label flicker, held-out scores.
 
-Run: PYTHONPATH=. /tmp/venv/bin/python benchmarks/contacts.py
+Run: PYTHONPATH=. /tmp/venv/bin/python -P benchmarks/contacts.py (-P: benchmarks/exporters.py would
+shadow the exporters package)
 """
 
 from __future__ import annotations

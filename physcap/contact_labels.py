@@ -24,16 +24,24 @@ So the rules here are:
 - a running stance is brief and the CMU toe joint rolls through it (0.1-0.4 m/s except for
   a moment), so a contact whose speed reaches ``TOUCHDOWN_SPEED`` = 6 cm/s (a real stop; with
   1 mm jitter a 10 cm/s slide dips that low on 0.6 % of its frames) is extended over the neighbouring low frames
-  while the point stays within ``ANCHOR_RADIUS`` = 3 cm of where it stopped and its speed
-  keeps rising away from the stop (landing and push-off);
+  while the point stays within ``ANCHOR_RADIUS`` = 3 cm of where it stopped, no more than
+  ``ANCHOR_RISE`` = 1 cm above it, and its speed keeps rising away from the stop (landing
+  and push-off). The rise bound is for heel-off: on the held-out walks the CMU heel peels
+  up while the forefoot stays planted (02_01: from 1.7 to 4.9 cm above the stop in 0.1 s at
+  10-27 cm/s, all still "low" and inside the radius), and without it those frames of a
+  rising heel were labelled in contact; a landing comes down onto the stop, so it is
+  unaffected;
 - contacts shorter than ``MIN_CONTACT`` = 0.05 s are dropped and gaps shorter than
   ``MIN_GAP`` = 0.1 s are filled: a real step lifts a foot for 0.3 s or more;
-- stationary when the root's speed, fitted over ``ROOT_WINDOW`` = 0.25 s, is under
-  ``STATIONARY_SPEED`` = phi_v = 0.15 m/s: standing, balancing and the slow dances keep their
-  root under 0.09 m/s nine frames in ten, while the slowest walking clips (slow walk, uneven
-  terrain) stay above 0.4 m/s; states lasting less than ``MIN_STATE`` = 0.25 s are absorbed
-  into their neighbours, so the top of a vertical jump (the root at rest for ~0.03 s) is not
-  stationary.
+- stationary (paper: the pose is not part of a locomotion phase, so Stage III may correct its
+  balance) when the root's *horizontal* speed, fitted over ``ROOT_WINDOW`` = 0.5 s, is under
+  ``STATIONARY_SPEED`` = phi_v = 0.15 m/s, with states lasting less than ``MIN_STATE`` =
+  0.5 s absorbed into their neighbours. Vertical root motion (squats, bending, jumping in
+  place) is not locomotion. Measured on all 191 clips: the walking clips' horizontal root
+  speed is above 0.37 m/s 95 % of the time; with the earlier rule (3D speed over 0.25 s,
+  0.25 s minimum state) the non-locomotion clips switched state 27.6 times a minute
+  (jumping jacks, punches, squats flipped with every bounce) and the walks and runs 1.9; with
+  this rule 18.6 and 1.1 (phi_v = 0.2 or 0.25 m/s gave 20.1-20.4 and 1.5-2.7).
 """
 
 from __future__ import annotations

@@ -1,6 +1,9 @@
 """Training and evaluation of the Stage II network on real mocap (``physcap contacts ...``).
 
-The split is by subject: ``HELD_OUT`` subjects never enter training. The baseline that the
+The split is by subject: ``HELD_OUT`` subjects never enter training. Per-flag decision
+thresholds are chosen on validation views of the training clips (fresh cameras and noise,
+``VALIDATION_SEED``; the six training subjects are too few to spare one, and subject 05 is
+the only dancer) and folded into the output biases, so 0.5 decides everywhere. The baseline that the
 network must beat thresholds the same 2D input: a heel or toe keypoint is in contact when
 its image speed and its height above the lowest foot keypoint (both in torso lengths) are
 small; the pose is stationary when the hip centre's image speed is small. Its three
@@ -31,7 +34,13 @@ BoolArray = NDArray[np.bool_]
 HELD_OUT = frozenset({"02", "09", "49"})  # walk, run, jump, dance and balance clips among them
 EVAL_SEED = 1000  # views for evaluation are drawn apart from the training seeds
 EVAL_VIEWS = 2
+VALIDATION_SEED = 500  # fresh cameras and noise on the training clips, for the decision thresholds
+VALIDATION_VIEWS = 2
+THRESHOLD_GRID = np.round(np.arange(0.2, 0.81, 0.05), 2)
 TOLERANCES = (0, 1, 2)  # frames either side of a label change left out of the scores
+# An F1 on fewer scored positive frames is not reported as a score: one stance is 5-15 frames,
+# so a single late or missed stance would move it by more than 0.05.
+MIN_POSITIVES = 100
 _MIRROR_LABELS = [STATE_NAMES.index(n) for n in ("r_heel", "r_forefoot", "l_heel", "l_forefoot", "stationary")]
 _CONTACT_KEYPOINTS = [INPUT_POINTS.index(p) for p in ("l_heel", "l_toe_tip", "r_heel", "r_toe_tip")]
 _FEET = [INPUT_POINTS.index(p) for p in INPUT_POINTS if p[2:] in ("ankle", "heel", "toe_tip")]
@@ -118,11 +127,31 @@ def train(
         log(f"epoch {epoch + 1}/{config.epochs}: loss {total / len(order):.4f} ({time.perf_counter() - started:.0f} s)")
     model.eval()
     baseline = fit_baseline(views)
+    validation = load_views(mocap, VALIDATION_VIEWS, config.seed + VALIDATION_SEED, set(HELD_OUT), exclude=True)
+    thresholds = calibrate_thresholds(model, validation)
+    log(f"decision thresholds from {len(validation)} validation views: "
+        + ", ".join(f"{name} {t:.2f}" for name, t in zip(STATE_NAMES, thresholds)))
     info = {
         "config": asdict(config), "held_out": sorted(HELD_OUT), "train_clips": sorted({v.clip for v in views}),
-        "train_frames": len(samples.times), "seconds": time.perf_counter() - started,
+        "train_frames": len(samples.times), "thresholds": [float(t) for t in thresholds],
+        "seconds": time.perf_counter() - started,
     }
     return model, baseline, info
+
+
+def calibrate_thresholds(model: ContactNet, views: list[View]) -> FloatArray:
+    """Per-flag decision thresholds with the best F1 on ``views`` (frames next to a label change
+    left out), folded into the output biases so that 0.5 is the decision everywhere; returns them."""
+    probabilities = np.concatenate([predict_sequence(model, v.image_xy, v.confidence, v.times) for v in views])
+    labels = np.concatenate([v.labels for v in views])
+    keep = np.concatenate([scoring_mask(v.labels, TOLERANCES[-1]) for v in views])
+    thresholds = np.array([
+        max(THRESHOLD_GRID, key=lambda t: _f1(probabilities[keep[:, i], i] >= t, labels[keep[:, i], i]))
+        for i in range(len(STATE_NAMES))
+    ])
+    with torch.no_grad():
+        model.head.bias -= torch.from_numpy(np.log(thresholds / (1.0 - thresholds))).float()
+    return thresholds
 
 
 def save_weights(path: Path, model: ContactNet, baseline: Baseline, info: dict[str, object]) -> None:
@@ -228,19 +257,22 @@ def evaluate(
             per_flag[name] = {
                 "precision": round(float(precision), 4), "recall": round(float(recall), 4),
                 "f1": round(float(f1), 4), "frames": int(frames[i]), "positives": int(tp[i] + fn[i]),
+                "supported": bool(tp[i] + fn[i] >= MIN_POSITIVES),
             }
         scores.setdefault(category, {}).setdefault(method, {})[f"+-{tolerance}"] = per_flag
     return scores
 
 
 def format_scores(scores: dict) -> str:
-    """A plain-text table of ``evaluate``'s scores: F1 (precision/recall) per flag."""
+    """A plain-text table of ``evaluate``'s scores: F1 (precision/recall) per flag, or the count
+    of positive frames where there are fewer than ``MIN_POSITIVES``."""
     lines = [f"{'category':9} {'method':8} {'left out':8} " + " ".join(f"{n:>18}" for n in STATE_NAMES)]
     for category, methods in scores.items():
         for method, tolerances in methods.items():
             for tolerance, flags in tolerances.items():
                 cells = [
-                    f"{f['f1']:.3f} ({f['precision']:.2f}/{f['recall']:.2f})" if f["positives"] else f"{'-':>18}"
+                    f"{f['f1']:.3f} ({f['precision']:.2f}/{f['recall']:.2f})" if f["supported"]
+                    else f"only {f['positives']} pos"
                     for f in flags.values()
                 ]
                 frames = next(iter(flags.values()))["frames"]

@@ -6,9 +6,12 @@ contact of each foot, stationary). Per frame it sees, in units of the person's t
 in the image (so the camera's distance and focal length drop out):
 
 - the pose relative to the current hip centre;
-- each foot keypoint's track over the window relative to its current position, and its
-  height above the lowest foot keypoint of that frame (measured in a prototype: these carry
-  far more than the normalised pose);
+- each foot keypoint's track over the window relative to its current position, its velocity
+  from the previous frame (per 30 fps frame), and its height above the lowest foot keypoint
+  of that frame (measured in a prototype: the feet's own motion carries far more than the
+  normalised pose);
+- each foot's heel -> toe tip and ankle -> heel vectors (the foot's pitch: a heel lifting
+  before the toe leaves);
 - the hip centre's track relative to its current position and the log change of the torso's
   image length (motion towards or away from the camera), for the stationary flag;
 - the confidences, and each frame's time before the current one (frame rates vary).
@@ -40,7 +43,12 @@ DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "assets" / "contacts" / 
 FOOT_POINTS = tuple(i for i, p in enumerate(INPUT_POINTS) if p[2:] in ("ankle", "heel", "toe_tip"))
 _SHOULDERS = [INPUT_POINTS.index(p) for p in ("l_shoulder", "r_shoulder")]
 _HIPS = [INPUT_POINTS.index(p) for p in ("l_hip", "r_hip")]
-N_FEATURES = 2 * len(INPUT_POINTS) + 3 * len(FOOT_POINTS) + 3 + len(INPUT_POINTS) + 1
+# Foot geometry: heel -> toe tip and ankle -> heel of each foot (the foot's pitch in the image).
+_FOOT_VECTORS = [
+    (INPUT_POINTS.index(f"{side}_{a}"), INPUT_POINTS.index(f"{side}_{b}"))
+    for side in "lr" for a, b in (("heel", "toe_tip"), ("ankle", "heel"))
+]
+N_FEATURES = 2 * len(INPUT_POINTS) + 5 * len(FOOT_POINTS) + 2 * len(_FOOT_VECTORS) + 3 + len(INPUT_POINTS) + 1
 TIME_UNIT = 1.0 / 30.0  # time offsets are given in 30 fps frames
 
 
@@ -53,13 +61,20 @@ def window_features(image_xy: FloatArray, confidence: FloatArray, times: FloatAr
     pose = (image_xy - hip_centre[:, -1:, None]) / scale
     feet = image_xy[:, :, FOOT_POINTS]
     track = (feet - feet[:, -1:]) / scale
+    # Per-frame velocity in torso lengths per 30 fps frame (the first frame repeats the second).
+    steps = np.maximum(np.diff(times, axis=1), 1e-3)[..., None, None] / TIME_UNIT
+    velocity = np.diff(feet, axis=1) / (scale * steps)
+    velocity = np.concatenate((velocity[:, :1], velocity), axis=1)
+    ends = np.array(_FOOT_VECTORS)
+    geometry = (image_xy[:, :, ends[:, 1]] - image_xy[:, :, ends[:, 0]]) / scale
     height = (feet[..., 1].max(axis=2, keepdims=True) - feet[..., 1]) / scale[..., 0]
     hip_track = (hip_centre - hip_centre[:, -1:]) / scale[..., 0]
     depth_change = np.log(np.maximum(torso, 1.0) / scale[:, :, 0, 0])[..., None]  # ~ -log(depth ratio)
     dt = (times - times[:, -1:])[..., None] / TIME_UNIT
     n, t = image_xy.shape[:2]
     features = np.concatenate(
-        (pose.reshape(n, t, -1), track.reshape(n, t, -1), height, hip_track, depth_change, confidence, dt),
+        (pose.reshape(n, t, -1), track.reshape(n, t, -1), velocity.reshape(n, t, -1), height,
+         geometry.reshape(n, t, -1), hip_track, depth_change, confidence, dt),
         axis=2,
     )
     return np.ascontiguousarray(features.transpose(0, 2, 1), dtype=np.float32)

@@ -107,3 +107,21 @@ def test_eval_command_prints_json(tmp_path: Path) -> None:
         capture_output=True, text=True, timeout=120,
     )
     assert empty.returncode == 2 and "no BVH clips" in empty.stderr
+
+
+def test_calibrated_thresholds_are_folded_into_the_output_biases(walk_views) -> None:
+    model = load_model()
+    view = walk_views[0]
+    before = predict_sequence(model, view.image_xy, view.confidence, view.times)
+    thresholds = ct.calibrate_thresholds(model, walk_views[:2])
+    after = predict_sequence(model, view.image_xy, view.confidence, view.times)
+    assert set(thresholds) <= set(ct.THRESHOLD_GRID)
+    near = np.abs(before - thresholds) < 1e-4  # rounding at the boundary itself
+    np.testing.assert_array_equal((after >= 0.5)[~near], (before >= thresholds)[~near])
+
+
+def test_flags_with_few_positives_show_their_count_not_a_score(walk_views) -> None:
+    scores = ct.evaluate(walk_views[:1], load_model(), ct.load_baseline(DEFAULT_WEIGHTS))
+    stationary = scores["all"]["network"]["+-2"]["stationary"]
+    assert stationary["positives"] < ct.MIN_POSITIVES and not stationary["supported"]
+    assert f"only {stationary['positives']} pos" in ct.format_scores(scores)
