@@ -24,16 +24,24 @@ So the rules here are:
 - a running stance is brief and the CMU toe joint rolls through it (0.1-0.4 m/s except for
   a moment), so a contact whose speed reaches ``TOUCHDOWN_SPEED`` = 6 cm/s (a real stop; with
   1 mm jitter a 10 cm/s slide dips that low on 0.6 % of its frames) is extended over the neighbouring low frames
-  while the point stays within ``ANCHOR_RADIUS`` = 3 cm of where it stopped and its speed
-  keeps rising away from the stop (landing and push-off);
+  while the point stays within ``ANCHOR_RADIUS`` = 3 cm of where it stopped, no more than
+  ``ANCHOR_RISE`` = 1 cm above it, and its speed keeps rising away from the stop (landing
+  and push-off). The rise bound is for heel-off: on the held-out walks the CMU heel peels
+  up while the forefoot stays planted (02_01: from 1.7 to 4.9 cm above the stop in 0.1 s at
+  10-27 cm/s, all still "low" and inside the radius), and without it those frames of a
+  rising heel were labelled in contact; a landing comes down onto the stop, so it is
+  unaffected;
 - contacts shorter than ``MIN_CONTACT`` = 0.05 s are dropped and gaps shorter than
   ``MIN_GAP`` = 0.1 s are filled: a real step lifts a foot for 0.3 s or more;
-- stationary when the root's speed, fitted over ``ROOT_WINDOW`` = 0.25 s, is under
-  ``STATIONARY_SPEED`` = phi_v = 0.15 m/s: standing, balancing and the slow dances keep their
-  root under 0.09 m/s nine frames in ten, while the slowest walking clips (slow walk, uneven
-  terrain) stay above 0.4 m/s; states lasting less than ``MIN_STATE`` = 0.25 s are absorbed
-  into their neighbours, so the top of a vertical jump (the root at rest for ~0.03 s) is not
-  stationary.
+- stationary (paper: the pose is not part of a locomotion phase, so Stage III may correct its
+  balance) when the root's *horizontal* speed, fitted over ``ROOT_WINDOW`` = 0.5 s, is under
+  ``STATIONARY_SPEED`` = phi_v = 0.15 m/s, with states lasting less than ``MIN_STATE`` =
+  0.5 s absorbed into their neighbours. Vertical root motion (squats, bending, jumping in
+  place) is not locomotion. Measured on all 191 clips: the walking clips' horizontal root
+  speed is above 0.37 m/s 95 % of the time; with the earlier rule (3D speed over 0.25 s,
+  0.25 s minimum state) the non-locomotion clips switched state 27.6 times a minute
+  (jumping jacks, punches, squats flipped with every bounce) and the walks and runs 1.9; with
+  this rule 18.6 and 1.1 (phi_v = 0.2 or 0.25 m/s gave 20.1-20.4 and 1.5-2.7).
 """
 
 from __future__ import annotations
@@ -56,9 +64,10 @@ ANCHOR_RADIUS = 0.03  # m
 TOUCHDOWN_SPEED = 0.06  # m/s
 MIN_CONTACT = 0.05  # s
 MIN_GAP = 0.10  # s
-ROOT_WINDOW = 0.25  # s
+ANCHOR_RISE = 0.01  # m
+ROOT_WINDOW = 0.50  # s
 STATIONARY_SPEED = 0.15  # m/s, phi_v
-MIN_STATE = 0.25  # s
+MIN_STATE = 0.50  # s
 
 # The paper's rules as written, kept to measure what the robust rules change.
 PAPER_CONTACT_SPEED = 0.05  # m/s
@@ -129,10 +138,11 @@ def floor_reference(points: FloatArray, fps: float) -> FloatArray:
     return np.concatenate((by_type, by_type))
 
 
-def _grow_anchored(core: BoolArray, low: BoolArray, xy: FloatArray, speed: FloatArray) -> BoolArray:
-    """Extend each run of ``core`` (F,) that reaches ``TOUCHDOWN_SPEED`` over neighbouring ``low`` frames whose horizontal
-    position ``xy`` (F, 2) stays within ``ANCHOR_RADIUS`` of the run's end point while the
-    ``speed`` (F,) keeps rising away from the run (the foot landing or taking off)."""
+def _grow_anchored(core: BoolArray, low: BoolArray, position: FloatArray, speed: FloatArray) -> BoolArray:
+    """Extend each run of ``core`` (F,) that reaches ``TOUCHDOWN_SPEED`` over neighbouring ``low``
+    frames whose horizontal position (``position`` (F, 3)) stays within ``ANCHOR_RADIUS`` of the
+    run's end point, and whose height stays within ``ANCHOR_RISE`` above it, while the ``speed``
+    (F,) keeps rising away from the run (the foot landing or taking off)."""
     grown = core.copy()
     edges = np.flatnonzero(np.diff(core.astype(np.int8))) + 1
     bounds = np.concatenate(([0], edges, [core.size]))
@@ -143,7 +153,8 @@ def _grow_anchored(core: BoolArray, low: BoolArray, xy: FloatArray, speed: Float
             t = anchor + step
             while (
                 t != stop and low[t] and speed[t] >= speed[t - step]
-                and np.hypot(*(xy[t] - xy[anchor])) < ANCHOR_RADIUS
+                and np.hypot(*(position[t, :2] - position[anchor, :2])) < ANCHOR_RADIUS
+                and position[t, 2] - position[anchor, 2] < ANCHOR_RISE
             ):
                 grown[t] = True
                 t += step
@@ -156,7 +167,7 @@ def label_contacts(points: np.ndarray, fps: float) -> np.ndarray:
     speed = np.linalg.norm(smoothed_velocity(points, fps, SPEED_WINDOW)[..., :2], axis=-1)
     low = points[..., 2] < floor_reference(points, fps) + HEIGHT_MARGIN
     core = (speed < CONTACT_SPEED) & low
-    grown = np.stack([_grow_anchored(core[:, j], low[:, j], points[:, j, :2], speed[:, j]) for j in range(4)], axis=1)
+    grown = np.stack([_grow_anchored(core[:, j], low[:, j], points[:, j], speed[:, j]) for j in range(4)], axis=1)
     return keep_long_runs(grown, int(round(MIN_CONTACT * fps)), int(round(MIN_GAP * fps)))
 
 
@@ -165,7 +176,7 @@ def label_stationary(root: np.ndarray, fps: float) -> np.ndarray:
     root = np.asarray(root, dtype=np.float64)
     if root.ndim != 2 or root.shape[1] != 3 or root.shape[0] < 2:
         raise FormatError(f"root track: expected shape (F >= 2, 3), got {root.shape}")
-    speed = np.linalg.norm(smoothed_velocity(root, fps, ROOT_WINDOW), axis=-1)
+    speed = np.linalg.norm(smoothed_velocity(root, fps, ROOT_WINDOW)[:, :2], axis=-1)
     min_len = int(round(MIN_STATE * fps))
     return keep_long_runs(speed < STATIONARY_SPEED, min_len, min_len)
 
