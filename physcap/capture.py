@@ -210,6 +210,7 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
     try:
         items = iter(inputs)
         warmup = _first_frames(items, options.calibration_frames, track)
+        setup_started = time.perf_counter()
         intrinsics, camera_source = _load_intrinsics(options, inputs.size, inputs.recorded_intrinsics)
         calibration = calibrate([k for _, k, _ in warmup if has_person(k)], intrinsics, inputs.fps,
                                 options.height, _floor_spec(options.floor), mass=options.mass)
@@ -230,6 +231,7 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
         if options.preview is not None:
             preview = PreviewWriter(options.preview, inputs.fps, inputs.size)
         T_camera_world = invert_transform(calibration.T_world_camera)
+        setup = time.perf_counter() - setup_started
         stream_stats = StageStats("stream")
         for frame, keypoints, arrival in _chain(warmup, items):
             if not has_person(keypoints):
@@ -254,7 +256,7 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
             if on_frame is not None:
                 on_frame(len(track.times), inputs.frame_count)
         _check_complete(spec, inputs, track)
-        wall = time.perf_counter() - started
+        wall = time.perf_counter() - started - setup
         times, contacts_used = np.array(track.times), np.array(track.contacts)
         clip = character.clip(times, np.array(track.q_phys), contacts_used) if retarget is None else Clip(
             output_skeleton, times, np.array(track.rig_roots), np.array(track.rig_rotations), contacts_used)
@@ -272,7 +274,7 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
         stages = [s for s in (getattr(inputs, "detect", None), fitter, contacts, physics, retarget_stage)
                   if s is not None]
         report = _report(inputs, options, calibration, camera_source, track, stages, stream_stats,
-                         physics_stage, character, wall)
+                         physics_stage, character, wall, setup)
         if options.report is not None:
             write_atomic(options.report, json.dumps(report, indent=2).encode())
             written.append(options.report)
@@ -371,7 +373,7 @@ def plausibility(character, qs: FloatArray, contacts: NDArray[np.bool_], fps: fl
 
 def _report(inputs: _Inputs, options: CaptureOptions, calibration: Calibration, camera_source: str, track: _Track,
             stages: list[Timed], stream_stats: StageStats, physics_stage: PhysicsOptimiser, character,
-            wall: float) -> dict[str, object]:
+            wall: float, setup: float) -> dict[str, object]:
     n = len(track.times)
     contacts = np.array(track.contacts)
     k = calibration.intrinsics
@@ -386,7 +388,9 @@ def _report(inputs: _Inputs, options: CaptureOptions, calibration: Calibration, 
                   "description": calibration.floor.describe(),
                   "T_world_camera": calibration.T_world_camera.tolist()},
         "stages_ms": {s.name: s.summary() for s in stats},
+        # Throughput of the frames, less the one-off set-up (calibration, building the stages).
         "fps": n / wall if wall > 0 else 0.0,
+        "setup_s": setup,
         "latency_ms": {"median": float(np.median(latencies)) if latencies.size else 0.0,
                        "p95": float(np.percentile(latencies, 95)) if latencies.size else 0.0,
                        "frames": int(latencies.size)},
