@@ -15,8 +15,10 @@ How a pose crosses over (all in world space, so rigs may differ in rest pose and
    above the floor scaled the same way.
 4. Floor contacts: where a source heel or forefoot is in contact, the target's stays where it
    touched down, on the floor (z = 0), easing in and out over ``BLEND_S``; no target foot point
-   goes below the floor. The foot is turned and moved onto these points, the leg follows by
-   two-bone IK (the pelvis is lowered when a leg cannot reach).
+   goes below the floor. A point touching down beside its planted partner is anchored at the
+   foot's length from it, so both anchors fit the rigid foot. The foot is turned about the
+   point planted first (met exactly; the partner is tilted no lower than the floor) and moved
+   onto it, the leg follows by two-bone IK (the pelvis is lowered when a leg cannot reach).
 
 Foot points of a rig: the *forefoot* lies under the toe joint and the *heel* behind the ankle
 (by the heel-to-ball proportion of ``physcap.body``), both on the sole in the canonical pose
@@ -331,12 +333,16 @@ def bind(rig: Rig, joint_map: JointMap) -> Binding:
 
 class _FootPlanter:
     """Targets for the 4 foot points: planted where in contact (settling onto the floor over
-    the blend), eased back to the free motion after release, never below z = 0. Runs on a
-    batch of frames at once and keeps its state between batches, so a clip in one batch and
-    the same clip frame by frame give the same targets."""
+    the blend), eased back to the free motion after release, never below z = 0. A point that
+    touches down while its partner on the same foot is planted is anchored at the foot's
+    length from the partner's anchor (two touching down together: about their midpoint), so
+    the two anchors fit the rigid foot once settled and either can stay put when the other
+    lets go. Runs on a batch of frames at once and keeps its state between batches, so a clip
+    in one batch and the same clip frame by frame give the same targets."""
 
-    def __init__(self, fps: float) -> None:
+    def __init__(self, fps: float, foot_lengths: FloatArray) -> None:
         self.blend = max(1, int(round(BLEND_S * fps)))
+        self.foot_lengths = np.asarray(foot_lengths, dtype=np.float64)  # heel to forefoot, per side
         self.reset()
 
     def reset(self) -> None:
@@ -347,15 +353,43 @@ class _FootPlanter:
         self.release = np.zeros((n, 3))  # target minus free point at release, eased out
         self.last = np.zeros((n, 3))  # the previous frame's targets
 
-    def targets(self, points: FloatArray, contact: BoolArray) -> FloatArray:
-        """Targets (F, 4, 3) for free foot points (F, 4, 3) and contacts (F, 4)."""
+    def _anchors_at_touch_down(self, points: FloatArray, contact: BoolArray, touch: BoolArray) -> FloatArray:
+        """Where each point would be anchored (F, 4, 3) if it touched down in that frame: the
+        free point, moved horizontally to the foot's length from a planted partner."""
+        at_touch = points.copy()
+        current = self.anchor.copy()  # each point's latest anchor so far
+        for f in np.flatnonzero(touch.any(axis=1)):  # a few touch-downs per step: a short loop
+            for side, length in enumerate(self.foot_lengths):
+                heel, ball = 2 * side, 2 * side + 1
+                if touch[f, heel] and touch[f, ball]:
+                    along = points[f, ball, :2] - points[f, heel, :2]
+                    distance = float(np.hypot(*along))
+                    if distance > _EPS:
+                        middle = 0.5 * (points[f, ball, :2] + points[f, heel, :2])
+                        at_touch[f, heel, :2] = middle - 0.5 * length / distance * along
+                        at_touch[f, ball, :2] = middle + 0.5 * length / distance * along
+                elif touch[f, heel] != touch[f, ball]:
+                    point, partner = (heel, ball) if touch[f, heel] else (ball, heel)
+                    if contact[f, partner]:
+                        away = points[f, point, :2] - current[partner, :2]
+                        if np.hypot(*away) < _EPS:  # right above the partner: the foot's heading
+                            away = points[f, point, :2] - points[f, partner, :2]
+                        distance = max(float(np.hypot(*away)), 1e-12)
+                        at_touch[f, point, :2] = current[partner, :2] + length / distance * away
+            current[touch[f]] = at_touch[f, touch[f]]
+        return at_touch
+
+    def targets(self, points: FloatArray, contact: BoolArray) -> tuple[FloatArray, NDArray[np.intp]]:
+        """Targets (F, 4, 3) for free foot points (F, 4, 3) and contacts (F, 4), and the frames
+        (F, 4) since each point touched down (-1 while free)."""
         n_frames = points.shape[0]
         frame = np.arange(n_frames)[:, None]
         before = np.concatenate([(self.frames_in >= 0)[None], contact[:-1]])
         touch = contact & ~before
         touched = np.maximum.accumulate(np.where(touch, frame, -1), axis=0)
+        at_touch = self._anchors_at_touch_down(points, contact, touch) if touch.any() else points
         anchor = np.where(
-            (touched >= 0)[..., None], points[np.maximum(touched, 0), np.arange(4)], self.anchor
+            (touched >= 0)[..., None], at_touch[np.maximum(touched, 0), np.arange(4)], self.anchor
         )
         frames_in = np.where(touched >= 0, frame - touched, self.frames_in + frame + 1)
         settle = np.minimum(1.0, (frames_in + 1) / self.blend)
@@ -374,9 +408,10 @@ class _FootPlanter:
         target = np.where(contact[..., None], planted, points + ease * release)
         target[..., 2] = np.maximum(target[..., 2], 0.0)
         self.anchor, self.release, self.last = anchor[-1], release[-1], target[-1]
-        self.frames_in = np.where(contact[-1], frames_in[-1], -1)
+        frames_in = np.where(contact, frames_in, -1)
+        self.frames_in = frames_in[-1]
         self.frames_out = frames_out[-1]
-        return target
+        return target, frames_in
 
 
 def floor_height(points: FloatArray) -> float:
@@ -443,8 +478,10 @@ class Retargeter:
             [[self.target.index[f"{s}_{p}"] for p in ("thigh", "shank", "foot")] for s in "lr"]
         )
         C = self.target.canonical
+        feet = self.target.foot_points
+        self._foot_lengths = np.linalg.norm(feet[1::2] - feet[0::2], axis=-1)
         self._knee_axes = np.einsum("kji,j->ki", C[self._leg_joints[:, 0]], [0.0, 1.0, 0.0])  # thigh-local
-        self._planter = _FootPlanter(self.fps)
+        self._planter = _FootPlanter(self.fps, self._foot_lengths)
         self.source_floor = 0.0  # live input (the physics stage) stands on z = 0
 
     def reset(self) -> None:
@@ -489,9 +526,9 @@ class Retargeter:
         G, P = self._pose(mapped_R, pelvis)
         if self.plant_feet and contacts is not None:
             free = self.target.points(G, P)
-            targets = planter.targets(free, contacts)
+            targets, frames_in = planter.targets(free, contacts)
             if not np.array_equal(targets, free):  # feet already where they should be: no IK
-                mapped_R, shift = self._fit_legs(mapped_R, G, P, free, targets, contacts)
+                mapped_R, shift = self._fit_legs(mapped_R, G, P, free, targets, frames_in)
                 G, P = self._pose(mapped_R, pelvis + shift)
         local = G.copy()
         local[:, 1:] = np.swapaxes(G[:, self._target_parents], -1, -2) @ G[:, 1:]
@@ -504,24 +541,39 @@ class Retargeter:
         P: FloatArray,
         free: FloatArray,
         targets: FloatArray,
-        contacts: BoolArray,
+        frames_in: NDArray[np.intp],
     ) -> tuple[FloatArray, FloatArray]:
-        """Move each foot onto its targets (rotation then translation, least squares) and the
-        leg after it by two-bone IK; lower the pelvis where a leg cannot reach."""
+        """Move each foot onto its targets and the leg after it by two-bone IK; lower the
+        pelvis where a leg cannot reach. The point planted first is met exactly and the foot
+        turns about it towards its partner's target, tilted no lower than the floor; two
+        points touching down together (or two free ones) share the misfit."""
         hip, knee, ankle = (P[:, self._leg_joints[:, k]] for k in range(3))  # (F, 2, 3)
         heel, ball = free[:, 0::2], free[:, 1::2]
         heel_t, ball_t = targets[:, 0::2], targets[:, 1::2]
-        turn = _swing(ball - heel, ball_t - heel_t)
-        heel_arm = np.einsum("flij,flj->fli", turn, heel - ankle)
-        ball_arm = np.einsum("flij,flj->fli", turn, ball - ankle)
-        # A planted point is met exactly when its partner is free; two planted (or two free)
-        # points share the misfit.
-        heel_weight = np.where(contacts[:, 0::2] == contacts[:, 1::2], 0.5, contacts[:, 0::2].astype(float))[
+        heel_in, ball_in = frames_in[:, 0::2], frames_in[:, 1::2]
+        heel_first, ball_first = heel_in > ball_in, ball_in > heel_in
+        direction = _unit(ball_t - heel_t)
+        # The partner of a pivot at height h stays above the floor while the foot's slope
+        # (heel to forefoot) is at least -h / length (heel pivot) or at most h / length.
+        length = self._foot_lengths
+        slope = np.clip(
+            direction[..., 2],
+            np.where(heel_first, -heel_t[..., 2] / length, -1.0),
+            np.where(ball_first, ball_t[..., 2] / length, 1.0),
+        )
+        level = _norm(direction[..., :2])
+        tilted = level > 1e-9
+        direction[..., :2] *= np.where(tilted, np.sqrt(1.0 - slope**2) / np.where(tilted, level, 1.0), 1.0)[
             ..., None
         ]
+        direction[..., 2] = np.where(tilted, slope, direction[..., 2])
+        turn = _swing(ball - heel, direction)
+        heel_arm = np.einsum("flij,flj->fli", turn, heel - ankle)
+        ball_arm = np.einsum("flij,flj->fli", turn, ball - ankle)
+        heel_weight = np.where(heel_first, 1.0, np.where(ball_first, 0.0, 0.5))[..., None]
         ankle_t = heel_weight * (heel_t - heel_arm) + (1.0 - heel_weight) * (ball_t - ball_arm)
-        # Targets from different frames need not fit the rigid foot: whatever the least
-        # squares leaves below the floor is lifted onto it.
+        # Shared misfits (targets from different frames need not fit the rigid foot): whatever
+        # the least squares leaves below the floor is lifted onto it.
         ankle_t[..., 2] += np.maximum(
             0.0, -np.minimum(ankle_t[..., 2] + heel_arm[..., 2], ankle_t[..., 2] + ball_arm[..., 2])
         )
@@ -568,7 +620,7 @@ class Retargeter:
             from physcap.contact_labels import label_contacts
 
             contacts = label_contacts(points - [0.0, 0.0, floor], clip.fps if clip.n_frames > 1 else self.fps)
-        planter = _FootPlanter(clip.fps if clip.n_frames > 1 else self.fps)
+        planter = _FootPlanter(clip.fps if clip.n_frames > 1 else self.fps, self._foot_lengths)
         root, rotations = self._solve(G, P, contacts, floor, planter)
         return Clip(self.target.rig.skeleton, clip.times, root, rotations, contacts)
 

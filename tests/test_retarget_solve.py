@@ -107,14 +107,14 @@ def test_planted_feet_do_not_skate_or_sink(walk: Clip, walk_rig) -> None:
     skating = metrics.foot_skating(feet, out.contacts, walk.fps)
     assert skating < 0.5 * metrics.foot_skating(source_feet, out.contacts, walk.fps)
     assert feet[..., 2].min() > -1e-6 and metrics.non_penetration(feet) == 1.0
-    # Settled contacts (past the 10-frame blend) hold their spot, on the floor; a point moves
-    # only in the rare frames where its partner would sink and the foot is lifted.
+    # Settled contacts (past the 10-frame blend) hold their spot, on the floor, also while the
+    # partner point on the same foot touches down, settles or lets go.
     settled = np.concatenate([np.zeros((1, 4), bool), out.contacts])
     for _ in range(10):
         settled[1:] &= settled[:-1]
     settled = settled[1:]
     moving = np.linalg.norm(np.diff(feet, axis=0), axis=-1)[settled[1:] & settled[:-1]]
-    assert np.median(moving) < 1e-9 and np.percentile(moving, 95) < 1e-4 and moving.max() < 5e-3
+    assert np.median(moving) < 1e-9 and np.percentile(moving, 95) < 1e-6 and moving.max() < 1e-5
     assert np.median(np.abs(feet[settled][:, 2])) < 1e-9
 
 
