@@ -24,6 +24,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 
 from physcap.character import Character
 from physcap.ik import fit_points
+from physcap.metrics import foot_skating, non_penetration
 from physcap.mocap import CMU_METRES_PER_UNIT, points_from_clip
 from physcap.records import Clip
 from retarget import metrics
@@ -123,13 +124,13 @@ def feet(targets: dict[str, tuple]) -> None:
             target_points = retargeter.target.points(world_R, world_p)
             # Source in units of its legs, target too: skating is compared per leg length.
             s_skate = (
-                metrics.foot_skating(source_points, out.contacts, clip.fps) / retargeter.source.leg_length
+                foot_skating(source_points, out.contacts, clip.fps) / retargeter.source.leg_length
             )
             t_skate = (
-                metrics.foot_skating(target_points, out.contacts, clip.fps) / retargeter.target.leg_length
+                foot_skating(target_points, out.contacts, clip.fps) / retargeter.target.leg_length
             )
-            s_pnp = metrics.non_penetration(source_points, floor_height(source_points))
-            t_pnp = metrics.non_penetration(target_points)
+            s_pnp = non_penetration(source_points[..., 2] - floor_height(source_points))
+            t_pnp = non_penetration(target_points[..., 2])
             ratios.append(t_skate / s_skate if s_skate > 0 else 0.0)
             pnp_ok += t_pnp >= s_pnp
             rows.append(f"{Path(name).name}:{t_skate / max(s_skate, 1e-12):.2f}/{s_pnp:.3f}->{t_pnp:.3f}")

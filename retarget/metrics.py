@@ -1,4 +1,5 @@
-"""Measures of a retargeted clip: foot skating, floor penetration, bone directions."""
+"""Measures specific to retargeting: bone directions between rigs (foot skating and floor
+penetration: ``physcap.metrics``)."""
 
 from __future__ import annotations
 
@@ -9,23 +10,6 @@ from .mapping import LINKS, NEXT_LINK
 from .solve import Binding
 
 FloatArray = NDArray[np.float64]
-PENETRATION_TOLERANCE = 1e-3  # metres below the floor that still counts as on it
-
-
-def foot_skating(points: FloatArray, contacts: NDArray[np.bool_], fps: float) -> float:
-    """Mean horizontal speed (m/s) of foot points (F, 4, 3) over the frame pairs where the
-    point is in contact (F, 4) at both ends; 0 when nothing is in contact."""
-    both = contacts[1:] & contacts[:-1]
-    if not np.any(both):
-        return 0.0
-    step = np.linalg.norm(np.diff(points[..., :2], axis=0), axis=-1)
-    return float(step[both].mean() * fps)
-
-
-def non_penetration(points: FloatArray, floor: float = 0.0) -> float:
-    """PNP: the share of frames where no foot point (F, 4, 3) is below ``floor`` (beyond
-    ``PENETRATION_TOLERANCE``)."""
-    return float(np.mean(np.all(points[..., 2] >= floor - PENETRATION_TOLERANCE, axis=1)))
 
 
 def bone_directions(binding: Binding, world_p: FloatArray) -> tuple[tuple[str, ...], FloatArray]:

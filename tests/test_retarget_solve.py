@@ -11,6 +11,7 @@ from shared_paths import DATA
 from physcap.character import Character
 from physcap.contact_labels import label_contacts
 from physcap.ik import fit_points
+from physcap.metrics import foot_skating, non_penetration
 from physcap.mocap import CMU_METRES_PER_UNIT, points_from_clip
 from physcap.records import Clip
 from retarget import metrics
@@ -104,9 +105,9 @@ def test_planted_feet_do_not_skate_or_sink(walk: Clip, walk_rig) -> None:
     feet = retargeter.target.points(world_R, world_p)
     source_feet = retargeter.source_points(walk)
     assert 0.2 < out.contacts.mean() < 0.8  # a walk: each point is down part of the time
-    skating = metrics.foot_skating(feet, out.contacts, walk.fps)
-    assert skating < 0.5 * metrics.foot_skating(source_feet, out.contacts, walk.fps)
-    assert feet[..., 2].min() > -1e-6 and metrics.non_penetration(feet) == 1.0
+    skating = foot_skating(feet, out.contacts, walk.fps)
+    assert skating < 0.5 * foot_skating(source_feet, out.contacts, walk.fps)
+    assert feet[..., 2].min() > -1e-6 and non_penetration(feet[..., 2]) == 1.0
     # Settled contacts (past the 10-frame blend) hold their spot, on the floor, also while the
     # partner point on the same foot touches down, settles or lets go.
     settled = np.concatenate([np.zeros((1, 4), bool), out.contacts])
@@ -154,7 +155,7 @@ def test_real_rigs_as_targets(walk: Clip, walk_rig, path: str, up: str, units: f
     )
     assert np.median(angles) < 1e-3  # whatever the rig's zero pose (Rokoko's is not a human one)
     world_p, world_R = out.world_transforms()
-    assert metrics.non_penetration(retargeter.target.points(world_R, world_p)) == 1.0
+    assert non_penetration(retargeter.target.points(world_R, world_p)[..., 2]) == 1.0
 
 
 def test_temporary_contact_labels_on_a_walk(walk: Clip, walk_rig) -> None:
