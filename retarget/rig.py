@@ -1,8 +1,8 @@
 """A user's rig: a joint hierarchy at rest, in our Z-up metre world, with where it came from.
 
-Sources: a BVH hierarchy (its zero pose is the rest pose), a USD Skeleton or a glTF skin (read
-through ``exporters.load``, once those readers exist), the physics character itself, or a small
-rig description in JSON or TOML:
+Sources: a BVH hierarchy (its zero pose is the rest pose), a USD Skeleton, a glTF skin or our
+JSON clip (read through ``exporters.load``), the physics character itself, or a small rig
+description in JSON or TOML:
 
 .. code-block:: toml
 
@@ -239,10 +239,7 @@ def load_rig(path: Path, *, up: str = "y", metres_per_unit: float = 0.01) -> Rig
         if suffix in _EXPORTER_SUFFIXES:
             import exporters
 
-            load = getattr(exporters, "load", None)
-            if load is None:
-                raise RetargetError(f"reading {suffix} rigs needs exporters.load, which is not available yet")
-            return rig_from_skeleton(load(path).skeleton, name=path.stem)
+            return rig_from_skeleton(exporters.load(path).skeleton, name=path.stem)
     except OSError as exc:
         raise RetargetError(f"cannot read rig {path}: {exc.strerror}") from exc
     except (FormatError, tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
