@@ -179,22 +179,18 @@ def throughput(rig_path: Path) -> None:
         walls, work = {}, {}
         for jobs in (1, 2):
             start = time.perf_counter()
-            results = retarget_files(sources, options, jobs=jobs, write=discard)
+            results = retarget_files(sources, options, jobs=jobs)
             walls[jobs] = time.perf_counter() - start
             work[jobs] = sum(r.seconds for r in results)
             failed = [r for r in results if r.error]
             if failed:
                 print(f"  {len(failed)} failed: {failed[0].error}")
     print(
-        f"batch of {len(sources)} CMU clips ({frames} frames at 120 fps, read + solve, output discarded): "
+        f"batch of {len(sources)} CMU clips ({frames} frames at 120 fps, read + solve + write BVH): "
         f"-j1 {walls[1]:.2f} s ({frames / walls[1] / 120:.0f}x real time), -j2 {walls[2]:.2f} s; "
         f"speed-up {walls[1] / walls[2]:.2f}x [target close to 2x]; time inside workers {work[1]:.2f} s"
         f" vs {work[2]:.2f} s; {len(os.sched_getaffinity(0))} cores, load average {os.getloadavg()[0]:.1f}"
     )
-
-
-def discard(clip: Clip, path: Path) -> None:
-    """A writer that writes nothing (the benchmark measures reading and solving)."""
 
 
 def main() -> None:
