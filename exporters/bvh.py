@@ -26,14 +26,14 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from physcap.errors import ConfigError, FormatError
-from physcap.geometry import change_basis, matrix_to_quat
 from physcap.records import Clip, Skeleton
 
-from .axes import R_WORLD_FILE, check_units, frame_rate, to_file
+from .axes import R_WORLD_FILE, FloatArray, check_units, frame_rate, quat_multiply, rotate_quats, to_file
 
 _ROTATION_CHANNELS = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
 _POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 _AXIS_CHANNELS = {"X": "Xrotation", "Y": "Yrotation", "Z": "Zrotation"}
+_AXES = {"Xrotation": 0, "Yrotation": 1, "Zrotation": 2}
 
 
 @dataclass
@@ -108,6 +108,22 @@ def _parse_hierarchy(tokens: list[str], lines: list[int]) -> tuple[list[_Joint],
     return joints, i
 
 
+def _intrinsic_euler(channels: list[str], degrees: FloatArray) -> FloatArray:
+    """Quaternions (F, 4), w >= 0, of intrinsic rotations about the ``channels``' axes in turn
+    by ``degrees`` (F, len(channels)): the product of one half-angle quaternion per channel
+    (a few array operations; scipy's ``from_euler`` then ``as_matrix`` and back cost 20x more)."""
+    half = np.radians(degrees) / 2.0
+    sin, cos = np.sin(half), np.cos(half)
+    quats = np.zeros((degrees.shape[0], 4))
+    quats[:, 3] = 1.0
+    for k, channel in enumerate(channels):
+        turn = np.zeros_like(quats)
+        turn[:, _AXES[channel]] = sin[:, k]
+        turn[:, 3] = cos[:, k]
+        quats = quat_multiply(quats, turn)
+    return np.where(quats[:, 3:] < 0.0, -quats, quats)
+
+
 def loads(text: str, *, metres_per_unit: float = 0.01, up: str = "y") -> Clip:
     """Parse BVH text into a Clip in the Z-up, metre world frame."""
     if up not in R_WORLD_FILE:
@@ -144,7 +160,8 @@ def loads(text: str, *, metres_per_unit: float = 0.01, up: str = "y") -> Clip:
 
     R_world_file = R_WORLD_FILE[up]
     offsets = np.array([j.offset for j in joints]) * metres_per_unit
-    rotations = np.broadcast_to(np.eye(3), (n_frames, len(joints), 3, 3)).copy()
+    rotations = np.zeros((n_frames, len(joints), 4))
+    rotations[..., 3] = 1.0
     root_positions = np.zeros((n_frames, 3))
     for index, joint in enumerate(joints):
         columns = {name: joint.first_channel + k for k, name in enumerate(joint.channels)}
@@ -156,9 +173,7 @@ def loads(text: str, *, metres_per_unit: float = 0.01, up: str = "y") -> Clip:
                 offsets[index] = np.median(translation, axis=0)
         order = [c for c in joint.channels if c in _ROTATION_CHANNELS]
         if order:
-            angles = motion[:, [columns[c] for c in order]]
-            sequence = "".join(_ROTATION_CHANNELS[c] for c in order)  # upper case: intrinsic
-            rotations[:, index] = Rotation.from_euler(sequence, angles, degrees=True).as_matrix()
+            rotations[:, index] = _intrinsic_euler(order, motion[:, [columns[c] for c in order]])
     if not any(c in _POSITION_CHANNELS for c in joints[0].channels):
         root_positions = np.broadcast_to(offsets[0], (n_frames, 3)).copy()
     skeleton = Skeleton(
@@ -170,7 +185,7 @@ def loads(text: str, *, metres_per_unit: float = 0.01, up: str = "y") -> Clip:
         skeleton=skeleton,
         times=np.arange(n_frames) * frame_time,
         root_positions=root_positions @ R_world_file.T,
-        rotations=matrix_to_quat(change_basis(R_world_file, rotations)),
+        rotations=rotate_quats(R_world_file, rotations),
     )
 
 
