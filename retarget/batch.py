@@ -22,6 +22,7 @@ import numpy as np
 
 import exporters
 from physcap.errors import ConfigError, FormatError, PhyscapError
+from physcap.geometry import forward_kinematics, quat_to_matrix
 from physcap.records import Clip
 
 from .mapping import JointMap, load_mapping, preset, suggest_mapping
@@ -67,7 +68,11 @@ def _looks_z_up(clip: Clip) -> bool:
     along our Y (the file's Z) rather than up."""
     rig = rig_from_skeleton(clip.skeleton)
     joint_map = suggest_mapping(rig)
-    positions = clip.world_positions()
+    every = slice(None, None, max(1, clip.n_frames // 32))  # about 32 frames tell the body's up
+    skeleton = clip.skeleton
+    positions, _ = forward_kinematics(
+        skeleton.parents, skeleton.offsets, clip.root_positions[every], quat_to_matrix(clip.rotations[every])
+    )
     spine = np.median(
         positions[:, rig.names.index(joint_map.joints["head"])]
         - positions[:, rig.names.index(joint_map.joints["pelvis"])],

@@ -132,7 +132,7 @@ def rig_from_joints(
             f"rig {name!r} has a cyclic hierarchy: {', '.join(unreached)} never reach the root {roots[0]!r}"
         )
     R_world_file = _UP_AXES[up]
-    offsets, rotations = [], []
+    offsets, quats = [], []
     for joint_name in order:
         _, offset, rotation = by_name[joint_name]
         offset = np.asarray(offset, dtype=np.float64)
@@ -141,11 +141,13 @@ def rig_from_joints(
         quat = np.array([0.0, 0.0, 0.0, 1.0] if rotation is None else rotation, dtype=np.float64)
         if quat.shape != (4,) or not np.all(np.isfinite(quat)) or np.linalg.norm(quat) < 1e-9:
             raise RetargetError(f"rig {name!r}: joint {joint_name!r} needs a rotation of four numbers (xyzw)")
-        offsets.append(R_world_file @ offset * metres_per_unit)
-        rotations.append(change_basis(R_world_file, quat_to_matrix(quat / np.linalg.norm(quat))))
+        offsets.append(offset)
+        quats.append(quat / np.linalg.norm(quat))
+    rotations = change_basis(R_world_file, quat_to_matrix(np.array(quats)))  # one conversion for all
     index = {n: i for i, n in enumerate(order)}
     parents = tuple(-1 if by_name[n][0] is None else index[by_name[n][0]] for n in order)
-    skeleton = Skeleton(tuple(order), parents, np.array(offsets), matrix_to_quat(np.array(rotations)))
+    offsets_world = np.array(offsets) @ R_world_file.T * metres_per_unit
+    skeleton = Skeleton(tuple(order), parents, offsets_world, matrix_to_quat(rotations))
     return Rig(skeleton, name=name, up=up, metres_per_unit=metres_per_unit, sole=sole)
 
 
