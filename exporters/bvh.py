@@ -108,20 +108,20 @@ def _parse_hierarchy(tokens: list[str], lines: list[int]) -> tuple[list[_Joint],
     return joints, i
 
 
-def _intrinsic_euler(channels: list[str], degrees: FloatArray) -> FloatArray:
-    """Quaternions (F, 4), w >= 0, of intrinsic rotations about the ``channels``' axes in turn
-    by ``degrees`` (F, len(channels)): the product of one half-angle quaternion per channel
-    (a few array operations; scipy's ``from_euler`` then ``as_matrix`` and back cost 20x more)."""
+def _intrinsic_euler(channels: tuple[str, ...], degrees: FloatArray) -> FloatArray:
+    """Quaternions (..., 4), w >= 0, of intrinsic rotations about the ``channels``' axes in
+    turn by ``degrees`` (..., len(channels)): the product of one half-angle quaternion per
+    channel (a few array operations; scipy's ``from_euler`` and matrices cost 20x more)."""
     half = np.radians(degrees) / 2.0
     sin, cos = np.sin(half), np.cos(half)
-    quats = np.zeros((degrees.shape[0], 4))
-    quats[:, 3] = 1.0
+    quats = np.zeros(degrees.shape[:-1] + (4,))
+    quats[..., 3] = 1.0
     for k, channel in enumerate(channels):
         turn = np.zeros_like(quats)
-        turn[:, _AXES[channel]] = sin[:, k]
-        turn[:, 3] = cos[:, k]
+        turn[..., _AXES[channel]] = sin[..., k]
+        turn[..., 3] = cos[..., k]
         quats = quat_multiply(quats, turn)
-    return np.where(quats[:, 3:] < 0.0, -quats, quats)
+    return np.where(quats[..., 3:] < 0.0, -quats, quats)
 
 
 def loads(text: str, *, metres_per_unit: float = 0.01, up: str = "y") -> Clip:
@@ -163,6 +163,7 @@ def loads(text: str, *, metres_per_unit: float = 0.01, up: str = "y") -> Clip:
     rotations = np.zeros((n_frames, len(joints), 4))
     rotations[..., 3] = 1.0
     root_positions = np.zeros((n_frames, 3))
+    by_order: dict[tuple[str, ...], tuple[list[int], list[list[int]]]] = {}  # joints sharing an order
     for index, joint in enumerate(joints):
         columns = {name: joint.first_channel + k for k, name in enumerate(joint.channels)}
         if all(c in columns for c in _POSITION_CHANNELS):
@@ -171,9 +172,13 @@ def loads(text: str, *, metres_per_unit: float = 0.01, up: str = "y") -> Clip:
                 root_positions = translation
             else:
                 offsets[index] = np.median(translation, axis=0)
-        order = [c for c in joint.channels if c in _ROTATION_CHANNELS]
+        order = tuple(c for c in joint.channels if c in _ROTATION_CHANNELS)
         if order:
-            rotations[:, index] = _intrinsic_euler(order, motion[:, [columns[c] for c in order]])
+            indices, angle_columns = by_order.setdefault(order, ([], []))
+            indices.append(index)
+            angle_columns.append([columns[c] for c in order])
+    for order, (indices, angle_columns) in by_order.items():
+        rotations[:, indices] = _intrinsic_euler(order, motion[:, angle_columns])
     if not any(c in _POSITION_CHANNELS for c in joints[0].channels):
         root_positions = np.broadcast_to(offsets[0], (n_frames, 3)).copy()
     skeleton = Skeleton(
