@@ -48,6 +48,8 @@ BLEND_S = 0.08  # seconds over which a planted foot settles onto the floor or le
 HEEL_PER_BALL = _HEIGHT_FRACTIONS["heel_length"] / _HEIGHT_FRACTIONS["ball_length"]
 _EPS = 1e-4  # metres: shorter bones have no direction
 _REACH = 0.9995  # of a leg's length: two-bone IK never straightens it fully
+_IDENTITY = np.eye(3)
+_IDENTITY.flags.writeable = False
 _PREVIOUS_LINK = {b: a for a, b in NEXT_LINK.items() if b is not None}
 
 
@@ -55,7 +57,7 @@ _PREVIOUS_LINK = {b: a for a, b in NEXT_LINK.items() if b is not None}
 
 
 def _norm(v: FloatArray) -> FloatArray:
-    return np.sqrt(np.sum(v * v, axis=-1))
+    return np.sqrt((v * v).sum(axis=-1))
 
 
 def _unit(v: FloatArray) -> FloatArray:
@@ -101,16 +103,19 @@ def _quat_from_matrix(R: FloatArray) -> FloatArray:
     m00, m01, m02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
     m10, m11, m12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
     m20, m21, m22 = R[..., 2, 0], R[..., 2, 1], R[..., 2, 2]
-    candidates = np.stack(
-        [
-            np.stack([1.0 + m00 - m11 - m22, m01 + m10, m02 + m20, m21 - m12], axis=-1),
-            np.stack([m01 + m10, 1.0 - m00 + m11 - m22, m12 + m21, m02 - m20], axis=-1),
-            np.stack([m02 + m20, m12 + m21, 1.0 - m00 - m11 + m22, m10 - m01], axis=-1),
-            np.stack([m21 - m12, m02 - m20, m10 - m01, 1.0 + m00 + m11 + m22], axis=-1),
-        ],
-        axis=-2,
-    )  # row k is 4 q_k times q, with q_k the largest component in branch k
-    best = np.argmax(np.stack([m00, m11, m22, m00 + m11 + m22], axis=-1), axis=-1)
+    candidates = np.empty(R.shape[:-2] + (4, 4))  # row k is 4 q_k times q, q_k largest in branch k
+    candidates[..., 0, 0], candidates[..., 1, 1] = 1.0 + m00 - m11 - m22, 1.0 - m00 + m11 - m22
+    candidates[..., 2, 2], candidates[..., 3, 3] = 1.0 - m00 - m11 + m22, 1.0 + m00 + m11 + m22
+    candidates[..., 0, 1] = candidates[..., 1, 0] = m01 + m10
+    candidates[..., 0, 2] = candidates[..., 2, 0] = m02 + m20
+    candidates[..., 1, 2] = candidates[..., 2, 1] = m12 + m21
+    candidates[..., 0, 3] = candidates[..., 3, 0] = m21 - m12
+    candidates[..., 1, 3] = candidates[..., 3, 1] = m02 - m20
+    candidates[..., 2, 3] = candidates[..., 3, 2] = m10 - m01
+    diagonal = np.empty(R.shape[:-2] + (4,))
+    diagonal[..., 0], diagonal[..., 1], diagonal[..., 2] = m00, m11, m22
+    diagonal[..., 3] = m00 + m11 + m22
+    best = np.argmax(diagonal, axis=-1)
     q = np.take_along_axis(candidates, best[..., None, None], axis=-2)[..., 0, :]
     q /= _norm(q)[..., None]
     return np.where(q[..., 3:] < 0.0, -q, q)
@@ -127,16 +132,16 @@ def _axis_angle(axis: FloatArray, angle: FloatArray) -> FloatArray:
     """Rotations (..., 3, 3) by ``angle`` (...) about unit ``axis`` (..., 3) (Rodrigues)."""
     K = _cross_matrix(axis)
     s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
-    return np.eye(3) + s * K + (1.0 - c) * (K @ K)
+    return _IDENTITY + s * K + (1.0 - c) * (K @ K)
 
 
 def _swing(u: FloatArray, v: FloatArray) -> FloatArray:
     """The smallest rotations (..., 3, 3) turning directions ``u`` onto ``v`` (..., 3)."""
     a, b = _unit(u), _unit(v)
-    c = np.sum(a * b, axis=-1)
+    c = (a * b).sum(axis=-1)
     K = _cross_matrix(_cross(a, b))
     opposite = c < -1.0 + 1e-9
-    R = np.eye(3) + K + (K @ K) / np.maximum(1.0 + c, 1e-9)[..., None, None]
+    R = _IDENTITY + K + (K @ K) / np.maximum(1.0 + c, 1e-9)[..., None, None]
     if np.any(opposite):  # half a turn about any axis normal to u
         helper = np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
         axis = _unit(_cross(a, np.broadcast_to(helper, a.shape)))
@@ -497,7 +502,7 @@ class Retargeter:
         G = np.empty((n_frames, len(self.target.rig.names), 3, 3))
         G[:, self._target_joints] = mapped_R
         if self._free_joints.size:
-            anchors = np.concatenate([mapped_R, np.broadcast_to(np.eye(3), (n_frames, 1, 3, 3))], axis=1)
+            anchors = np.concatenate([mapped_R, np.broadcast_to(_IDENTITY, (n_frames, 1, 3, 3))], axis=1)
             G[:, self._free_joints] = anchors[:, self._free_anchors] @ self._free_products
         P = self._target_kinematics.positions(G, np.zeros((n_frames, 3)))
         P += (pelvis - P[:, self.target.index["pelvis"]])[:, None]
@@ -579,14 +584,14 @@ class Retargeter:
         )
         upper, lower, reach = _norm(knee - hip), _norm(ankle - knee), _norm(ankle_t - hip)
         excess = np.maximum(0.0, reach - _REACH * (upper + lower))
-        shift = np.sum(excess[..., None] * _unit(ankle_t - hip), axis=1)
+        shift = (excess[..., None] * _unit(ankle_t - hip)).sum(axis=1)
         hip, knee, ankle = hip + shift[:, None], knee + shift[:, None], ankle + shift[:, None]
         to_target = ankle_t - hip
         reach = np.clip(_norm(to_target), np.abs(upper - lower) + 1e-6, _REACH * (upper + lower))
         thigh_R = G[:, self._leg_joints[:, 0]]
         hinge = np.einsum("flij,lj->fli", thigh_R, self._knee_axes)
         normal = _unit(_cross(knee - hip, ankle - knee) + 1e-2 * (upper * lower)[..., None] * hinge)
-        bend = np.arccos(np.clip(np.sum(_unit(knee - hip) * _unit(ankle - knee), axis=-1), -1.0, 1.0))
+        bend = np.arccos(np.clip((_unit(knee - hip) * _unit(ankle - knee)).sum(axis=-1), -1.0, 1.0))
         cos_inner = (upper**2 + lower**2 - reach**2) / (2.0 * upper * lower)
         bend_target = np.pi - np.arccos(np.clip(cos_inner, -1.0, 1.0))
         knee_turn = _axis_angle(normal, bend_target - bend)
