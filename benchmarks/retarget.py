@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -143,21 +144,25 @@ def feet(targets: dict[str, tuple]) -> None:
 
 def throughput(rig_path: Path) -> None:
     rig = reference_rig("mixamo")
-    rates = []
+    rates, cpu_rates = [], []
     for name in FEET_CLIPS:
         clip = read_clip(DATA / f"{name}.bvh", metres_per_unit=0.01)
         source = rig_from_skeleton(clip.skeleton)
         retargeter = Retargeter(rig, preset("mixamo"), source, suggest_mapping(source), fps=clip.fps)
         retargeter.retarget(clip)
-        runs = []
+        runs, cpu_runs = [], []
         for _ in range(5):
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             retargeter.retarget(clip)
             runs.append(time.perf_counter() - start)
+            cpu_runs.append(time.process_time() - cpu_start)
         rates.append(clip.n_frames / np.median(runs) / clip.fps)
+        cpu_rates.append(clip.n_frames / np.median(cpu_runs) / clip.fps)
+    # On a shared machine wall time includes waiting for a core; CPU time is the cost per core.
     print(
-        f"solve throughput onto mixamo (one core, per clip): median {np.median(rates):.0f}x real time, "
-        f"min {np.min(rates):.0f}x  [target >= 100x]"
+        f"solve throughput onto mixamo (one process, per clip): median {np.median(rates):.0f}x real time "
+        f"(wall), {np.median(cpu_rates):.0f}x per CPU second; min {np.min(rates):.0f}x / "
+        f"{np.min(cpu_rates):.0f}x  [target >= 100x per core]"
     )
     live = Retargeter(reference_rig("ue5", pose="a", axes="x"), preset("ue5"), fps=30.0)
     char = Character()
@@ -176,21 +181,29 @@ def throughput(rig_path: Path) -> None:
     with tempfile.TemporaryDirectory() as out:
         options = Options(rig_path, Path(out), "bvh", "mixamo", source_metres_per_unit=CMU_METRES_PER_UNIT)
         frames = sum(read_clip(s).n_frames for s in sources)
-        walls, work = {}, {}
+        walls, work, cpu = {}, {}, {}
         for jobs in (1, 2):
-            start = time.perf_counter()
+            start, cpu_start, children = time.perf_counter(), time.process_time(), _children_cpu()
             results = retarget_files(sources, options, jobs=jobs)
             walls[jobs] = time.perf_counter() - start
+            cpu[jobs] = time.process_time() - cpu_start + _children_cpu() - children  # workers joined
             work[jobs] = sum(r.seconds for r in results)
             failed = [r for r in results if r.error]
             if failed:
                 print(f"  {len(failed)} failed: {failed[0].error}")
     print(
         f"batch of {len(sources)} CMU clips ({frames} frames at 120 fps, read + solve + write BVH): "
-        f"-j1 {walls[1]:.2f} s ({frames / walls[1] / 120:.0f}x real time), -j2 {walls[2]:.2f} s; "
-        f"speed-up {walls[1] / walls[2]:.2f}x [target close to 2x]; time inside workers {work[1]:.2f} s"
-        f" vs {work[2]:.2f} s; {len(os.sched_getaffinity(0))} cores, load average {os.getloadavg()[0]:.1f}"
+        f"-j1 {walls[1]:.2f} s wall ({frames / walls[1] / 120:.0f}x real time), {cpu[1]:.2f} CPU s "
+        f"({frames / cpu[1] / 120:.0f}x per core); -j2 {walls[2]:.2f} s wall, {cpu[2]:.2f} CPU s; speed-up "
+        f"{walls[1] / walls[2]:.2f}x [target close to 2x]; time inside workers {work[1]:.2f} s vs "
+        f"{work[2]:.2f} s; {len(os.sched_getaffinity(0))} cores, load average {os.getloadavg()[0]:.1f}"
     )
+
+
+def _children_cpu() -> float:
+    """CPU seconds used by this process's finished child processes (the batch's workers)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def main() -> None:

@@ -66,7 +66,7 @@ class Result:
 def _looks_z_up(clip: Clip) -> bool:
     """Whether a BVH clip read as Y-up is lying down: its pelvis-to-head direction points
     along our Y (the file's Z) rather than up."""
-    rig = rig_from_skeleton(clip.skeleton)
+    rig = Rig(clip.skeleton)  # names are all the suggestion needs; the clip's skeleton is checked
     joint_map = suggest_mapping(rig)
     every = slice(None, None, max(1, clip.n_frames // 32))  # about 32 frames tell the body's up
     skeleton = clip.skeleton

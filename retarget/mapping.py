@@ -19,7 +19,7 @@ import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from functools import cache
+from functools import cache, lru_cache
 from importlib import resources
 from pathlib import Path
 
@@ -158,6 +158,7 @@ def load_mapping(spec: str | Path) -> JointMap:
     return _parse(data, path.stem)
 
 
+@lru_cache(maxsize=4096)  # the same few hundred names, many times per suggested map
 def _normalise(joint: str) -> str:
     """Lower case, without a namespace (``mixamorig:``, ``Armature|``) or separators."""
     return re.sub(r"[^a-z0-9]", "", re.split(r"[:|]", joint)[-1].lower())
