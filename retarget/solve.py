@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from physcap.body import _HEIGHT_FRACTIONS
+from physcap.contact_labels import label_contacts  # imported here, so that forked workers share it
 from physcap.errors import RetargetError
 from physcap.geometry import quat_to_matrix
 from physcap.records import CONTACT_NAMES, Clip
@@ -622,8 +623,6 @@ class Retargeter:
         floor = floor_height(points) if floor is None else float(floor)
         contacts = clip.contacts
         if contacts is None and self.plant_feet:
-            from physcap.contact_labels import label_contacts
-
             contacts = label_contacts(points - [0.0, 0.0, floor], clip.fps if clip.n_frames > 1 else self.fps)
         planter = _FootPlanter(clip.fps if clip.n_frames > 1 else self.fps, self._foot_lengths)
         root, rotations = self._solve(G, P, contacts, floor, planter)
