@@ -27,7 +27,7 @@ from physcap.records import Clip
 
 from .mapping import JointMap, load_mapping, preset, suggest_mapping
 from .rig import Rig, load_rig, rig_from_skeleton
-from .solve import Retargeter, bind
+from .solve import Binding, Retargeter, bind
 
 SUFFIXES: dict[str, str] = {"usd": ".usda", "bvh": ".bvh", "json": ".json", "gltf": ".glb"}
 
@@ -103,12 +103,10 @@ def read_clip(path: Path, *, up: str = "auto", metres_per_unit: float = 0.01) ->
 
 
 @lru_cache(maxsize=4)
-def _target(rig: Path, rig_map: str | None, up: str, metres_per_unit: float) -> tuple[Rig, JointMap]:
-    """The target rig and its map, once per process."""
+def _target(rig: Path, rig_map: str | None, up: str, metres_per_unit: float) -> Binding:
+    """The target rig bound to its map, once per process."""
     target = load_rig(rig, up=up, metres_per_unit=metres_per_unit)
-    joint_map = load_mapping(rig_map) if rig_map else suggest_mapping(target)
-    bind(target, joint_map)  # fail early, before any clip is read
-    return target, joint_map
+    return bind(target, load_mapping(rig_map) if rig_map else suggest_mapping(target))
 
 
 def _source_map(source: Rig, spec: str | None) -> JointMap:
@@ -125,15 +123,11 @@ def retarget_file(source: Path, options: Options) -> Result:
     start = time.perf_counter()
     frames, fps = 0, 0.0
     try:
-        target, target_map = _target(
-            options.rig, options.rig_map, options.rig_up, options.rig_metres_per_unit
-        )
+        target = _target(options.rig, options.rig_map, options.rig_up, options.rig_metres_per_unit)
         clip = read_clip(source, up=options.source_up, metres_per_unit=options.source_metres_per_unit)
         frames, fps = clip.n_frames, clip.fps
         rig = rig_from_skeleton(clip.skeleton, name=Path(source).stem)
-        retargeter = Retargeter(
-            target, target_map, rig, _source_map(rig, options.source_map), fps=fps or 30.0
-        )
+        retargeter = Retargeter(target, None, rig, _source_map(rig, options.source_map), fps=fps or 30.0)
         result = retargeter.retarget(clip)
         output = Path(options.out_dir) / (Path(source).stem + SUFFIXES[options.format])
         exporters.save(result, output)
@@ -156,7 +150,7 @@ def retarget_files(
     if clashes:
         raise ConfigError(f"sources would overwrite each other's output: {', '.join(clashes)}")
     # A bad rig or map fails the batch at once. Forked workers inherit what this builds (the
-    # target rig, the physics character's bone directions): made once, not once per process.
+    # bound target rig, the physics character's bone directions): made once, not once per process.
     _target(options.rig, options.rig_map, options.rig_up, options.rig_metres_per_unit)
     Path(options.out_dir).mkdir(parents=True, exist_ok=True)
     results: dict[int, Result] = {}

@@ -433,11 +433,13 @@ class Retargeter:
 
     ``retarget(clip)`` does a whole clip; ``process_frame`` does one live frame with the same
     result frame by frame (the foot planting keeps state between calls; ``reset`` clears it).
+    ``target`` is a rig (bound with ``target_map``, else a suggested map) or a ``Binding``
+    made once by ``bind`` for many sources.
     """
 
     def __init__(
         self,
-        target: Rig,
+        target: Rig | Binding,
         target_map: JointMap | None = None,
         source: Rig | None = None,
         source_map: JointMap | None = None,
@@ -449,7 +451,12 @@ class Retargeter:
         if source_map is None:
             source_map = preset("physcap") if source.name == "physcap" else suggest_mapping(source)
         self.source = bind(source, source_map)
-        self.target = bind(target, target_map if target_map is not None else suggest_mapping(target))
+        if isinstance(target, Binding):
+            if target_map is not None:
+                raise RetargetError("a bound target rig already has its map: give no target_map")
+            self.target = target
+        else:
+            self.target = bind(target, target_map if target_map is not None else suggest_mapping(target))
         self.fps = float(fps)
         self.plant_feet = plant_feet
         links = [link for link in LINKS if link in self.source.index and link in self.target.index]

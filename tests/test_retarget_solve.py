@@ -10,6 +10,7 @@ from shared_paths import DATA
 
 from physcap.character import Character
 from physcap.contact_labels import label_contacts
+from physcap.errors import RetargetError
 from physcap.ik import fit_points
 from physcap.metrics import foot_skating, non_penetration
 from physcap.mocap import CMU_METRES_PER_UNIT, points_from_clip
@@ -19,7 +20,7 @@ from retarget.batch import read_clip
 from retarget.mapping import preset, suggest_mapping
 from retarget.reference import reference_rig
 from retarget.rig import load_rig, rig_from_character, rig_from_skeleton
-from retarget.solve import Retargeter
+from retarget.solve import Retargeter, bind
 
 UPPER_BODY = (
     "abdomen",
@@ -166,3 +167,15 @@ def test_temporary_contact_labels_on_a_walk(walk: Clip, walk_rig) -> None:
     # Walking: each heel is down for part of the clip, and at most moments some point is down.
     assert np.all((labels.mean(axis=0) > 0.2) & (labels.mean(axis=0) < 0.8))
     assert labels.any(axis=1).mean() > 0.8
+
+
+def test_a_target_bound_once_serves_many_sources(walk: Clip, walk_rig) -> None:
+    source, source_map = walk_rig
+    rig = reference_rig("mixamo")
+    bound = bind(rig, preset("mixamo"))
+    short = Clip(walk.skeleton, walk.times[:60], walk.root_positions[:60], walk.rotations[:60])
+    expected = Retargeter(rig, preset("mixamo"), source, source_map).retarget(short)
+    out = Retargeter(bound, None, source, source_map).retarget(short)
+    np.testing.assert_array_equal(out.rotations, expected.rotations)
+    with pytest.raises(RetargetError, match="already has its map"):
+        Retargeter(bound, preset("mixamo"), source, source_map)
