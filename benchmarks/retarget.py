@@ -33,7 +33,7 @@ from retarget.batch import Options, read_clip, retarget_files
 from retarget.mapping import PRESETS, preset, suggest_mapping
 from retarget.reference import reference_rig
 from retarget.rig import description_from_rig, load_rig, rig_from_character, rig_from_skeleton
-from retarget.solve import Retargeter, floor_height
+from retarget.solve import Retargeter, bind, floor_height
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap"
 FEET_CLIPS = (
@@ -178,6 +178,18 @@ def throughput(rig_path: Path) -> None:
         f"{1e6 * np.percentile(times[100:], 99):.0f} us  [target well under 1000 us]"
     )
     sources = sorted((DATA / "cmu").glob("16_*.bvh"))
+    bound = bind(rig, preset("mixamo"))
+    cpu_start, frames = time.process_time(), 0
+    for path in sources:  # the batch's work without the writing: read, bind the source, solve
+        clip = read_clip(path, metres_per_unit=CMU_METRES_PER_UNIT)
+        source = rig_from_skeleton(clip.skeleton)
+        Retargeter(bound, None, source, suggest_mapping(source), fps=clip.fps).retarget(clip)
+        frames += clip.n_frames
+    read_solve = time.process_time() - cpu_start
+    print(
+        f"read + solve of {len(sources)} CMU clips, no writing: {read_solve:.2f} CPU s "
+        f"({frames / read_solve / 120:.0f}x real time per core)"
+    )
     with tempfile.TemporaryDirectory() as out:
         options = Options(rig_path, Path(out), "bvh", "mixamo", source_metres_per_unit=CMU_METRES_PER_UNIT)
         frames = sum(read_clip(s).n_frames for s in sources)
