@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -24,6 +25,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 
 from physcap.character import Character
 from physcap.ik import fit_points
+from physcap.metrics import foot_skating, non_penetration
 from physcap.mocap import CMU_METRES_PER_UNIT, points_from_clip
 from physcap.records import Clip
 from retarget import metrics
@@ -31,7 +33,7 @@ from retarget.batch import Options, read_clip, retarget_files
 from retarget.mapping import PRESETS, preset, suggest_mapping
 from retarget.reference import reference_rig
 from retarget.rig import description_from_rig, load_rig, rig_from_character, rig_from_skeleton
-from retarget.solve import Retargeter, floor_height
+from retarget.solve import Retargeter, bind, floor_height
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap"
 FEET_CLIPS = (
@@ -123,13 +125,13 @@ def feet(targets: dict[str, tuple]) -> None:
             target_points = retargeter.target.points(world_R, world_p)
             # Source in units of its legs, target too: skating is compared per leg length.
             s_skate = (
-                metrics.foot_skating(source_points, out.contacts, clip.fps) / retargeter.source.leg_length
+                foot_skating(source_points, out.contacts, clip.fps) / retargeter.source.leg_length
             )
             t_skate = (
-                metrics.foot_skating(target_points, out.contacts, clip.fps) / retargeter.target.leg_length
+                foot_skating(target_points, out.contacts, clip.fps) / retargeter.target.leg_length
             )
-            s_pnp = metrics.non_penetration(source_points, floor_height(source_points))
-            t_pnp = metrics.non_penetration(target_points)
+            s_pnp = non_penetration(source_points[..., 2] - floor_height(source_points))
+            t_pnp = non_penetration(target_points[..., 2])
             ratios.append(t_skate / s_skate if s_skate > 0 else 0.0)
             pnp_ok += t_pnp >= s_pnp
             rows.append(f"{Path(name).name}:{t_skate / max(s_skate, 1e-12):.2f}/{s_pnp:.3f}->{t_pnp:.3f}")
@@ -142,21 +144,25 @@ def feet(targets: dict[str, tuple]) -> None:
 
 def throughput(rig_path: Path) -> None:
     rig = reference_rig("mixamo")
-    rates = []
+    rates, cpu_rates = [], []
     for name in FEET_CLIPS:
         clip = read_clip(DATA / f"{name}.bvh", metres_per_unit=0.01)
         source = rig_from_skeleton(clip.skeleton)
         retargeter = Retargeter(rig, preset("mixamo"), source, suggest_mapping(source), fps=clip.fps)
         retargeter.retarget(clip)
-        runs = []
+        runs, cpu_runs = [], []
         for _ in range(5):
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             retargeter.retarget(clip)
             runs.append(time.perf_counter() - start)
+            cpu_runs.append(time.process_time() - cpu_start)
         rates.append(clip.n_frames / np.median(runs) / clip.fps)
+        cpu_rates.append(clip.n_frames / np.median(cpu_runs) / clip.fps)
+    # On a shared machine wall time includes waiting for a core; CPU time is the cost per core.
     print(
-        f"solve throughput onto mixamo (one core, per clip): median {np.median(rates):.0f}x real time, "
-        f"min {np.min(rates):.0f}x  [target >= 100x]"
+        f"solve throughput onto mixamo (one process, per clip): median {np.median(rates):.0f}x real time "
+        f"(wall), {np.median(cpu_rates):.0f}x per CPU second; min {np.min(rates):.0f}x / "
+        f"{np.min(cpu_rates):.0f}x  [target >= 100x per core]"
     )
     live = Retargeter(reference_rig("ue5", pose="a", axes="x"), preset("ue5"), fps=30.0)
     char = Character()
@@ -172,28 +178,44 @@ def throughput(rig_path: Path) -> None:
         f"{1e6 * np.percentile(times[100:], 99):.0f} us  [target well under 1000 us]"
     )
     sources = sorted((DATA / "cmu").glob("16_*.bvh"))
+    bound = bind(rig, preset("mixamo"))
+    cpu_start, frames = time.process_time(), 0
+    for path in sources:  # the batch's work without the writing: read, bind the source, solve
+        clip = read_clip(path, metres_per_unit=CMU_METRES_PER_UNIT)
+        source = rig_from_skeleton(clip.skeleton)
+        Retargeter(bound, None, source, suggest_mapping(source), fps=clip.fps).retarget(clip)
+        frames += clip.n_frames
+    read_solve = time.process_time() - cpu_start
+    print(
+        f"read + solve of {len(sources)} CMU clips, no writing: {read_solve:.2f} CPU s "
+        f"({frames / read_solve / 120:.0f}x real time per core)"
+    )
     with tempfile.TemporaryDirectory() as out:
         options = Options(rig_path, Path(out), "bvh", "mixamo", source_metres_per_unit=CMU_METRES_PER_UNIT)
         frames = sum(read_clip(s).n_frames for s in sources)
-        walls, work = {}, {}
+        walls, work, cpu = {}, {}, {}
         for jobs in (1, 2):
-            start = time.perf_counter()
-            results = retarget_files(sources, options, jobs=jobs, write=discard)
+            start, cpu_start, children = time.perf_counter(), time.process_time(), _children_cpu()
+            results = retarget_files(sources, options, jobs=jobs)
             walls[jobs] = time.perf_counter() - start
+            cpu[jobs] = time.process_time() - cpu_start + _children_cpu() - children  # workers joined
             work[jobs] = sum(r.seconds for r in results)
             failed = [r for r in results if r.error]
             if failed:
                 print(f"  {len(failed)} failed: {failed[0].error}")
     print(
-        f"batch of {len(sources)} CMU clips ({frames} frames at 120 fps, read + solve, output discarded): "
-        f"-j1 {walls[1]:.2f} s ({frames / walls[1] / 120:.0f}x real time), -j2 {walls[2]:.2f} s; "
-        f"speed-up {walls[1] / walls[2]:.2f}x [target close to 2x]; time inside workers {work[1]:.2f} s"
-        f" vs {work[2]:.2f} s; {len(os.sched_getaffinity(0))} cores, load average {os.getloadavg()[0]:.1f}"
+        f"batch of {len(sources)} CMU clips ({frames} frames at 120 fps, read + solve + write BVH): "
+        f"-j1 {walls[1]:.2f} s wall ({frames / walls[1] / 120:.0f}x real time), {cpu[1]:.2f} CPU s "
+        f"({frames / cpu[1] / 120:.0f}x per core); -j2 {walls[2]:.2f} s wall, {cpu[2]:.2f} CPU s; speed-up "
+        f"{walls[1] / walls[2]:.2f}x [target close to 2x]; time inside workers {work[1]:.2f} s vs "
+        f"{work[2]:.2f} s; {len(os.sched_getaffinity(0))} cores, load average {os.getloadavg()[0]:.1f}"
     )
 
 
-def discard(clip: Clip, path: Path) -> None:
-    """A writer that writes nothing (the benchmark measures reading and solving)."""
+def _children_cpu() -> float:
+    """CPU seconds used by this process's finished child processes (the batch's workers)."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def main() -> None:

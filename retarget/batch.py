@@ -22,11 +22,12 @@ import numpy as np
 
 import exporters
 from physcap.errors import ConfigError, FormatError, PhyscapError
+from physcap.geometry import forward_kinematics, quat_to_matrix
 from physcap.records import Clip
 
 from .mapping import JointMap, load_mapping, preset, suggest_mapping
 from .rig import Rig, load_rig, rig_from_skeleton
-from .solve import Retargeter, bind
+from .solve import Binding, Retargeter, bind
 
 SUFFIXES: dict[str, str] = {"usd": ".usda", "bvh": ".bvh", "json": ".json", "gltf": ".glb"}
 
@@ -65,9 +66,13 @@ class Result:
 def _looks_z_up(clip: Clip) -> bool:
     """Whether a BVH clip read as Y-up is lying down: its pelvis-to-head direction points
     along our Y (the file's Z) rather than up."""
-    rig = rig_from_skeleton(clip.skeleton)
+    rig = Rig(clip.skeleton)  # names are all the suggestion needs; the clip's skeleton is checked
     joint_map = suggest_mapping(rig)
-    positions = clip.world_positions()
+    every = slice(None, None, max(1, clip.n_frames // 32))  # about 32 frames tell the body's up
+    skeleton = clip.skeleton
+    positions, _ = forward_kinematics(
+        skeleton.parents, skeleton.offsets, clip.root_positions[every], quat_to_matrix(clip.rotations[every])
+    )
     spine = np.median(
         positions[:, rig.names.index(joint_map.joints["head"])]
         - positions[:, rig.names.index(joint_map.joints["pelvis"])],
@@ -98,12 +103,10 @@ def read_clip(path: Path, *, up: str = "auto", metres_per_unit: float = 0.01) ->
 
 
 @lru_cache(maxsize=4)
-def _target(rig: Path, rig_map: str | None, up: str, metres_per_unit: float) -> tuple[Rig, JointMap]:
-    """The target rig and its map, once per process."""
+def _target(rig: Path, rig_map: str | None, up: str, metres_per_unit: float) -> Binding:
+    """The target rig bound to its map, once per process."""
     target = load_rig(rig, up=up, metres_per_unit=metres_per_unit)
-    joint_map = load_mapping(rig_map) if rig_map else suggest_mapping(target)
-    bind(target, joint_map)  # fail early, before any clip is read
-    return target, joint_map
+    return bind(target, load_mapping(rig_map) if rig_map else suggest_mapping(target))
 
 
 def _source_map(source: Rig, spec: str | None) -> JointMap:
@@ -120,15 +123,11 @@ def retarget_file(source: Path, options: Options) -> Result:
     start = time.perf_counter()
     frames, fps = 0, 0.0
     try:
-        target, target_map = _target(
-            options.rig, options.rig_map, options.rig_up, options.rig_metres_per_unit
-        )
+        target = _target(options.rig, options.rig_map, options.rig_up, options.rig_metres_per_unit)
         clip = read_clip(source, up=options.source_up, metres_per_unit=options.source_metres_per_unit)
         frames, fps = clip.n_frames, clip.fps
         rig = rig_from_skeleton(clip.skeleton, name=Path(source).stem)
-        retargeter = Retargeter(
-            target, target_map, rig, _source_map(rig, options.source_map), fps=fps or 30.0
-        )
+        retargeter = Retargeter(target, None, rig, _source_map(rig, options.source_map), fps=fps or 30.0)
         result = retargeter.retarget(clip)
         output = Path(options.out_dir) / (Path(source).stem + SUFFIXES[options.format])
         exporters.save(result, output)
@@ -151,7 +150,7 @@ def retarget_files(
     if clashes:
         raise ConfigError(f"sources would overwrite each other's output: {', '.join(clashes)}")
     # A bad rig or map fails the batch at once. Forked workers inherit what this builds (the
-    # target rig, the physics character's bone directions): made once, not once per process.
+    # bound target rig, the physics character's bone directions): made once, not once per process.
     _target(options.rig, options.rig_map, options.rig_up, options.rig_metres_per_unit)
     Path(options.out_dir).mkdir(parents=True, exist_ok=True)
     results: dict[int, Result] = {}

@@ -1,8 +1,8 @@
 """A user's rig: a joint hierarchy at rest, in our Z-up metre world, with where it came from.
 
-Sources: a BVH hierarchy (its zero pose is the rest pose), a USD Skeleton or a glTF skin (read
-through ``exporters.load``, once those readers exist), the physics character itself, or a small
-rig description in JSON or TOML:
+Sources: a BVH hierarchy (its zero pose is the rest pose), a USD Skeleton, a glTF skin or our
+JSON clip (read through ``exporters.load``), the physics character itself, or a small rig
+description in JSON or TOML:
 
 .. code-block:: toml
 
@@ -132,7 +132,7 @@ def rig_from_joints(
             f"rig {name!r} has a cyclic hierarchy: {', '.join(unreached)} never reach the root {roots[0]!r}"
         )
     R_world_file = _UP_AXES[up]
-    offsets, rotations = [], []
+    offsets, quats = [], []
     for joint_name in order:
         _, offset, rotation = by_name[joint_name]
         offset = np.asarray(offset, dtype=np.float64)
@@ -141,11 +141,13 @@ def rig_from_joints(
         quat = np.array([0.0, 0.0, 0.0, 1.0] if rotation is None else rotation, dtype=np.float64)
         if quat.shape != (4,) or not np.all(np.isfinite(quat)) or np.linalg.norm(quat) < 1e-9:
             raise RetargetError(f"rig {name!r}: joint {joint_name!r} needs a rotation of four numbers (xyzw)")
-        offsets.append(R_world_file @ offset * metres_per_unit)
-        rotations.append(change_basis(R_world_file, quat_to_matrix(quat / np.linalg.norm(quat))))
+        offsets.append(offset)
+        quats.append(quat / np.linalg.norm(quat))
+    rotations = change_basis(R_world_file, quat_to_matrix(np.array(quats)))  # one conversion for all
     index = {n: i for i, n in enumerate(order)}
     parents = tuple(-1 if by_name[n][0] is None else index[by_name[n][0]] for n in order)
-    skeleton = Skeleton(tuple(order), parents, np.array(offsets), matrix_to_quat(np.array(rotations)))
+    offsets_world = np.array(offsets) @ R_world_file.T * metres_per_unit
+    skeleton = Skeleton(tuple(order), parents, offsets_world, matrix_to_quat(rotations))
     return Rig(skeleton, name=name, up=up, metres_per_unit=metres_per_unit, sole=sole)
 
 
@@ -239,10 +241,7 @@ def load_rig(path: Path, *, up: str = "y", metres_per_unit: float = 0.01) -> Rig
         if suffix in _EXPORTER_SUFFIXES:
             import exporters
 
-            load = getattr(exporters, "load", None)
-            if load is None:
-                raise RetargetError(f"reading {suffix} rigs needs exporters.load, which is not available yet")
-            return rig_from_skeleton(load(path).skeleton, name=path.stem)
+            return rig_from_skeleton(exporters.load(path).skeleton, name=path.stem)
     except OSError as exc:
         raise RetargetError(f"cannot read rig {path}: {exc.strerror}") from exc
     except (FormatError, tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:

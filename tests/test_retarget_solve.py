@@ -10,7 +10,9 @@ from shared_paths import DATA
 
 from physcap.character import Character
 from physcap.contact_labels import label_contacts
+from physcap.errors import RetargetError
 from physcap.ik import fit_points
+from physcap.metrics import foot_skating, non_penetration
 from physcap.mocap import CMU_METRES_PER_UNIT, points_from_clip
 from physcap.records import Clip
 from retarget import metrics
@@ -18,7 +20,7 @@ from retarget.batch import read_clip
 from retarget.mapping import preset, suggest_mapping
 from retarget.reference import reference_rig
 from retarget.rig import load_rig, rig_from_character, rig_from_skeleton
-from retarget.solve import Retargeter
+from retarget.solve import Retargeter, bind
 
 UPPER_BODY = (
     "abdomen",
@@ -104,17 +106,17 @@ def test_planted_feet_do_not_skate_or_sink(walk: Clip, walk_rig) -> None:
     feet = retargeter.target.points(world_R, world_p)
     source_feet = retargeter.source_points(walk)
     assert 0.2 < out.contacts.mean() < 0.8  # a walk: each point is down part of the time
-    skating = metrics.foot_skating(feet, out.contacts, walk.fps)
-    assert skating < 0.5 * metrics.foot_skating(source_feet, out.contacts, walk.fps)
-    assert feet[..., 2].min() > -1e-6 and metrics.non_penetration(feet) == 1.0
-    # Settled contacts (past the 10-frame blend) hold their spot, on the floor; a point moves
-    # only in the rare frames where its partner would sink and the foot is lifted.
+    skating = foot_skating(feet, out.contacts, walk.fps)
+    assert skating < 0.5 * foot_skating(source_feet, out.contacts, walk.fps)
+    assert feet[..., 2].min() > -1e-6 and non_penetration(feet[..., 2]) == 1.0
+    # Settled contacts (past the 10-frame blend) hold their spot, on the floor, also while the
+    # partner point on the same foot touches down, settles or lets go.
     settled = np.concatenate([np.zeros((1, 4), bool), out.contacts])
     for _ in range(10):
         settled[1:] &= settled[:-1]
     settled = settled[1:]
     moving = np.linalg.norm(np.diff(feet, axis=0), axis=-1)[settled[1:] & settled[:-1]]
-    assert np.median(moving) < 1e-9 and np.percentile(moving, 95) < 1e-4 and moving.max() < 5e-3
+    assert np.median(moving) < 1e-9 and np.percentile(moving, 95) < 1e-6 and moving.max() < 1e-5
     assert np.median(np.abs(feet[settled][:, 2])) < 1e-9
 
 
@@ -154,7 +156,7 @@ def test_real_rigs_as_targets(walk: Clip, walk_rig, path: str, up: str, units: f
     )
     assert np.median(angles) < 1e-3  # whatever the rig's zero pose (Rokoko's is not a human one)
     world_p, world_R = out.world_transforms()
-    assert metrics.non_penetration(retargeter.target.points(world_R, world_p)) == 1.0
+    assert non_penetration(retargeter.target.points(world_R, world_p)[..., 2]) == 1.0
 
 
 def test_temporary_contact_labels_on_a_walk(walk: Clip, walk_rig) -> None:
@@ -165,3 +167,15 @@ def test_temporary_contact_labels_on_a_walk(walk: Clip, walk_rig) -> None:
     # Walking: each heel is down for part of the clip, and at most moments some point is down.
     assert np.all((labels.mean(axis=0) > 0.2) & (labels.mean(axis=0) < 0.8))
     assert labels.any(axis=1).mean() > 0.8
+
+
+def test_a_target_bound_once_serves_many_sources(walk: Clip, walk_rig) -> None:
+    source, source_map = walk_rig
+    rig = reference_rig("mixamo")
+    bound = bind(rig, preset("mixamo"))
+    short = Clip(walk.skeleton, walk.times[:60], walk.root_positions[:60], walk.rotations[:60])
+    expected = Retargeter(rig, preset("mixamo"), source, source_map).retarget(short)
+    out = Retargeter(bound, None, source, source_map).retarget(short)
+    np.testing.assert_array_equal(out.rotations, expected.rotations)
+    with pytest.raises(RetargetError, match="already has its map"):
+        Retargeter(bound, preset("mixamo"), source, source_map)
