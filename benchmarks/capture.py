@@ -15,18 +15,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from physcap.capture import CaptureOptions, capture  # noqa: E402
-from physcap.detect import MediaPipePose  # noqa: E402
-from physcap.sources import open_source  # noqa: E402
+from physcap.capture import CaptureOptions, capture
+from physcap.detect import MediaPipePose
+from physcap.sources import open_source
 
 VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "video"
 PAGE = os.sysconf("SC_PAGE_SIZE")

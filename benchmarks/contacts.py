@@ -1,7 +1,6 @@
 """Stage II benchmark: per-frame inference cost (one thread), label flicker, held-out scores.
 
-Run: PYTHONPATH=. /tmp/venv/bin/python -P benchmarks/contacts.py (-P: benchmarks/exporters.py would
-shadow the exporters package)
+Run: PYTHONPATH=. python benchmarks/contacts.py
 """
 
 from __future__ import annotations

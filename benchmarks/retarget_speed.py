@@ -1,7 +1,7 @@
 """Retargeting benchmark: identity, round trips through every preset rig, feet on real clips,
 throughput and process scaling.
 
-    PYTHONPATH=. /tmp/venv/bin/python benchmarks/retarget.py [--quick]
+    PYTHONPATH=. /tmp/venv/bin/python benchmarks/retarget_speed.py [--quick]
 
 Prints medians and ratios against the targets of issue #7.
 """
@@ -19,9 +19,6 @@ from pathlib import Path
 
 import numpy as np
 
-# Run as a script, this file's folder comes first on sys.path and its name would shadow the
-# ``retarget`` package.
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
 from physcap.character import Character
 from physcap.ik import fit_points

@@ -1,6 +1,6 @@
 """Encoding speed of every exporter: 10 000 frames per file, budget 2 s each.
 
-Run: ``PYTHONPATH=. python benchmarks/exporters.py [--frames N] [--repeats R]``. Two clips: the
+Run: ``PYTHONPATH=. python benchmarks/export_speed.py [--frames N] [--repeats R]``. Two clips: the
 character's 20-joint skeleton (a seeded sweep through every joint's range) and the 38-joint CMU
 skeleton (``../shared/data/mocap/cmu/02_01.bvh`` repeated). Prints, per format, the median
 seconds of ``EXPORTERS[ext](clip)`` (encoding; ``save`` adds one file write), its ratio to the
@@ -10,19 +10,15 @@ budget and the file size.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
-# Run as a script, this file's folder heads sys.path, and this file's name would hide the package.
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from exporters import EXPORTERS, bvh  # noqa: E402
-from physcap.character import Character  # noqa: E402
-from physcap.mocap import CMU_METRES_PER_UNIT  # noqa: E402
-from physcap.records import Clip  # noqa: E402
+from exporters import EXPORTERS, bvh
+from physcap.character import Character
+from physcap.mocap import CMU_METRES_PER_UNIT
+from physcap.records import Clip
 
 BUDGET_S = 2.0
 CMU_CLIP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap" / "cmu" / "02_01.bvh"
