@@ -117,6 +117,17 @@ def vertical_force_ratio(forces: FloatArray, body_weight: float) -> FloatArray:
     return np.asarray(forces, dtype=np.float64)[..., 2].sum(axis=-1) / body_weight
 
 
+def step_peaks(force_ratio: FloatArray, stance: BoolArray, min_frames: int = 3) -> FloatArray:
+    """Per-step peaks: the maximum of ``force_ratio`` (F,) over each run of ``stance`` (F,) frames.
+
+    Runs shorter than ``min_frames`` (label flicker, not a step) are left out.
+    """
+    force_ratio, stance = np.asarray(force_ratio, dtype=np.float64), np.asarray(stance, dtype=bool)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], stance.astype(np.int8), [0]])))
+    runs = edges.reshape(-1, 2)
+    return np.array([force_ratio[a:b].max() for a, b in runs if b - a >= min_frames])
+
+
 def lag(pred: FloatArray, gt: FloatArray, max_delay: int = 8) -> int:
     """The delay d (frames) minimising the error of ``pred[t]`` against ``gt[t - d]``; > 0: pred trails."""
     pred, gt = _pair(pred, gt)

@@ -14,7 +14,8 @@ Per input frame, ``PhysicsOptimiser.process`` runs:
        are known: a point they would drive into the floor joins the contacts and the step is
        solved again);
    (c) ground reaction forces (Eq. 7): least squares on the root rows of the equation of
-       motion, one force per contact point inside its linearised friction cone (piqp);
+       motion, one force per contact point inside its linearised friction cone (piqp), fitted
+       to a low-passed demand with softer root position gains (see ``PhysicsConfig``);
    (d) the QP of Eq. 10 over qddot, with tau = M qddot + c - J^T lambda eliminated:
        ``|qddot - qddot_des|^2 + tau^T W tau`` under the contact velocity constraints on the
        next step's velocity (normal >= 0, or positive to lift a point out of the floor;
@@ -95,11 +96,13 @@ class PhysicsConfig:
     velocity_smoothing: float = 0.5
     acceleration_weight: float = 1.0  # weight of |qddot - qddot_des|^2
     # Eq. 10's weights (the paper gives none): per unit of |qddot - qddot_des|^2, in
-    # (rad/s^2 per N m)^2. The residual root wrench costs ten times a joint torque, so the
-    # root follows the ground reaction forces where it can (a 70 kg body: 1 + 4.9 times
-    # more costly to push directly); measured on the bench against 1e-4 and 1e-2.
+    # (rad/s^2 per N m)^2. The residual root wrench costs five times a joint torque, so the
+    # root follows the ground reaction forces where it can (measured on the bench against 1e-4
+    # and 1e-2 with the paper's gains in Eq. 7; with the softer force fit below, 1e-3 left the
+    # root short of its tracking, MPJPE up to 1.19 of the input's, and 3e-4 let the residual
+    # carry Stage I's noise, e_smooth 0.64 of the input's; 5e-4: 1.13 and 0.59).
     joint_torque_weight: float = 1e-4
-    root_wrench_weight: float = 1e-3
+    root_wrench_weight: float = 5e-4
     force_regularisation: float = 1e-4  # ridge on |lambda|^2 in Eq. 7 (spreads load over the points)
     # Eq. 7's rows: the vertical force row has weight 1. Horizontal demands are friction-limited
     # and mostly come from Stage I's depth jitter; weighted fully, the pyramid meets them by
@@ -109,6 +112,17 @@ class PhysicsConfig:
     # PD torque and the body tilts with it (measured with Stage II's flags: MPJPE up to 1.22
     # of the input's at 1.0, 1.13 at 0.3; walking force peaks rise a little, 1.93 -> 2.26 BW).
     grf_torque_weight: float = 0.3
+    # Eq. 7 fits forces to a softer demand than the motion tracks: root position gains of
+    # 100 / 20 instead of the paper's 1000 / 80, and the demand low-passed (first order).
+    # With the paper's gains, ~1 cm of root-height noise and its raw finite-difference speed
+    # become +-1 BW frame to frame, and a root that sagged while Stage II missed a contact is
+    # caught with 2-5 BW (measured per-step peaks: walks 2.28 / 1.64 / 1.74 BW, standing
+    # clips 1.9-2.4). Low-pass alone (0.05-0.2 s) left the catches (02_01: 1.98); soft gains
+    # alone left the noise (1.46-1.53); both: 1.27 / 1.14 / 1.17, standing 0.98-0.99 mean.
+    # The QP still tracks the paper's gains; what the forces do not carry goes to the residual.
+    force_root_linear_kp: float = 100.0
+    force_root_linear_kd: float = 20.0
+    force_smoothing_time: float = 0.05  # s; 0 fits every step's demand as it is
     penetration_recovery: float = 0.5  # share of a point's depth below the floor undone per step
     support_margin: float = 0.05  # m; contact points lie on the feet's centre line, the soles are wider
     correction_rate: float = 0.1  # each correction step adds this share of the remaining angle
@@ -242,6 +256,7 @@ class PhysicsOptimiser:
         self._tau_weight[:6] = cfg.root_wrench_weight / cfg.acceleration_weight
         self._root_row_weights = np.array([cfg.grf_horizontal_weight, cfg.grf_horizontal_weight, 1.0,
                                            *(3 * [cfg.grf_torque_weight])])
+        self._demand_rate = self.dt / (cfg.force_smoothing_time + self.dt)
         self._mu_bar = cfg.friction / np.sqrt(2.0)
         self._pyramids = {k: _friction_pyramid(k, self._mu_bar) for k in range(1, _N_CONTACTS + 1)}
         self._grf_qp = _BoxQP()
@@ -267,6 +282,7 @@ class PhysicsOptimiser:
         self._straighten = np.zeros(4)  # accumulated knee (l, r) and hip (l, r) straightening, rad
         self._anchor = np.zeros((_N_CONTACTS, 2))  # planted points' horizontal targets, m
         self._planted_frames = np.zeros(_N_CONTACTS)  # frames each point has been flagged, 0 if not
+        self._demand: FloatArray | None = None  # Eq. 7's low-passed root wrench demand, N and N m
         self.report = PhysicsReport()
 
     # -- per frame ------------------------------------------------------------------------------
@@ -333,12 +349,15 @@ class PhysicsOptimiser:
         forces = np.zeros((_N_CONTACTS, 3))
         wrench = np.zeros(6)
         used = np.zeros(_N_CONTACTS, bool)
-        feed_forward = self.config.kinematic_acceleration_gain * qddot_kin
+        cfg = self.config
+        feed_forward = cfg.kinematic_acceleration_gain * qddot_kin
         for i in range(self.n_steps):
             alpha = i / self.n_steps  # the reference at the step's start time, where q and qdot are
             q_ref = q_from + alpha * (q_kin - q_from)
-            qddot_des = feed_forward + self._kp * (q_ref - q) + self._kd * (qdot_kin - qdot)
-            qddot, lam, tau, in_contact = self._step(q, qdot, qddot_des, flags)
+            error, rate = q_ref - q, qdot_kin - qdot
+            qddot_des = feed_forward + self._kp * error + self._kd * rate
+            root_des = feed_forward[:3] + cfg.force_root_linear_kp * error[:3] + cfg.force_root_linear_kd * rate[:3]
+            qddot, lam, tau, in_contact = self._step(q, qdot, qddot_des, root_des, flags)
             used |= in_contact
             qdot += self.dt * qddot
             q += self.dt * qdot
@@ -352,7 +371,7 @@ class PhysicsOptimiser:
         self._q, self._qdot = q, qdot
         return q.copy(), qdot.copy(), used, forces / self.n_steps, wrench / self.n_steps, "ok"
 
-    def _step(self, q: FloatArray, qdot: FloatArray, qddot_des: FloatArray,
+    def _step(self, q: FloatArray, qdot: FloatArray, qddot_des: FloatArray, root_des: FloatArray,
               flags: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]:
         """One step: contacts, forces, the QP; returns qddot, lambda (4, 3), tau and the contacts."""
         model, data, cfg, dt = self._model, self._data, self.config, self.dt
@@ -381,13 +400,19 @@ class PhysicsOptimiser:
         factor, info = dpotrf(H, lower=1, clean=0)  # LAPACK directly: scipy's wrappers cost more
         if info != 0:
             raise SolverError("the accelerations' Hessian is not positive definite")
+        force_des = qddot_des.copy()
+        force_des[:3] = root_des
+        demand = M[:6] @ force_des + c[:6]
+        if self._demand is None:
+            self._demand = demand
+        self._demand = self._demand + self._demand_rate * (demand - self._demand)
         while True:
             lam = np.zeros((_N_CONTACTS, 3))
             h = c.copy()  # tau = M qddot + h, h = c - J^T lambda
             k = int(np.count_nonzero(in_contact))
             if k:
                 Jc = J[in_contact].reshape(3 * k, N_Q)
-                lam[in_contact] = self._ground_forces(Jc, M[:6] @ qddot_des + c[:6]).reshape(k, 3)
+                lam[in_contact] = self._ground_forces(Jc, self._demand).reshape(k, 3)
                 h -= Jc.T @ lam[in_contact].ravel()
             qddot = dpotrs(factor, qddot_des - MW @ h, lower=1)[0]
             if k:

@@ -302,11 +302,16 @@ def run_clip(clip: BenchClip, contact_source: ContactSource = network_contacts,
     root_speed = np.linalg.norm(np.gradient(clip.gt_q[:, :2], axis=0), axis=-1) * BENCH_FPS
     standing = (root_speed < STANDING_ROOT_SPEED) & clip.gt_contacts.any(axis=1)
     supported = clip.gt_contacts.any(axis=1)
+    # A step is a run of frames in which one foot (heel or forefoot) is labelled down.
+    steps = np.concatenate([metrics.step_peaks(force_ratio, clip.gt_contacts[:, side].any(axis=1))
+                            for side in (slice(0, 2), slice(2, 4))])
     forces = {
         "standing_frames": float(standing.sum()),
         "standing_mean_bw": float(force_ratio[standing].mean()) if standing.any() else float("nan"),
         "supported_p95_bw": (float(np.percentile(force_ratio[supported], 95)) if supported.any()
                              else float("nan")),
+        "step_peak_bw": float(np.median(steps)) if steps.size else float("nan"),
+        "steps": float(steps.size),
         "max_bw": float(force_ratio.max()),
     }
     return ClipResult(
@@ -354,8 +359,10 @@ def evaluate(results: list[ClipResult]) -> dict[str, dict[str, object]]:
 
     standing = [r.forces["standing_mean_bw"] for r in results if r.category == "standing"]
     lags = [r.output["lag_frames"] for r in results]
-    # A walk's peak: the 95th percentile of its per-frame vertical force over frames with a foot down.
-    walking = [r.forces["supported_p95_bw"] for r in results if r.category == "walking"]
+    # A walk's peak: the median over its steps of each step's maximum vertical force (a step:
+    # a run of frames with one foot labelled down), as gait analysis reports the force peak;
+    # the 95th percentile over supported frames is printed beside it and agrees within 0.1 BW.
+    walking = [r.forces["step_peak_bw"] for r in results if r.category == "walking"]
     values = {
         "pnp_min": (min(r.output["pnp"] for r in results), ">= 98 %", lambda v: v >= 98.0),
         "mpe_max_mm": (max(r.output["mpe_mm"] for r in results), "<= 15 mm", lambda v: v <= 15.0),
@@ -405,7 +412,8 @@ def format_clip(result: ClipResult) -> str:
             f"contacts {result.contact_accuracy:.0f} % right, {result.corrected_frames} corrected, "
             f"{result.fallbacks} fallbacks; force: standing {result.forces['standing_mean_bw']:.2f} BW "
             f"over {result.forces['standing_frames']:.0f} frames, "
-            f"p95 {result.forces['supported_p95_bw']:.2f} BW)")
+            f"p95 {result.forces['supported_p95_bw']:.2f} BW, "
+            f"step peak {result.forces['step_peak_bw']:.2f} BW over {result.forces['steps']:.0f} steps)")
     header = "  " + f"{'':7}" + "".join(f"{label:>10}" for _, label in _COLUMNS)
     rows = [f"  {label:7}" + "".join(f"{values[key]:10.3g}" for key, _ in _COLUMNS)
             for label, values in (("truth", result.truth), ("input", result.input),

@@ -98,3 +98,10 @@ def test_mismatched_shapes_are_refused(walk: np.ndarray) -> None:
         metrics.mpjpe(walk[:, :4], walk)
     with pytest.raises(FormatError, match=r"\(F, J, 3\)"):
         metrics.e_smooth(walk[..., :2], walk[..., :2])
+
+
+def test_step_peaks_take_each_long_enough_stance_run_maximum() -> None:
+    force = np.array([0.0, 1.2, 0.9, 1.1, 0.0, 3.0, 0.0, 0.8, 1.4, 1.0, 0.7])
+    stance = np.array([0, 1, 1, 1, 0, 1, 0, 1, 1, 1, 1], dtype=bool)
+    np.testing.assert_allclose(metrics.step_peaks(force, stance), [1.2, 1.4])  # the 1-frame run is flicker
+    assert metrics.step_peaks(force, np.zeros(11, bool)).size == 0
