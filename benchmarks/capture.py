@@ -69,9 +69,11 @@ def run(video: Path, live: bool) -> None:
         ("physics fallbacks", str(report["physics"]["fallback_frames"])),
     ]
     if live_report is not None:
-        latency = live_report["latency_ms"]
-        rows.append(("live latency ms", f"median {latency['median']:.1f}, p95 {latency['p95']:.1f}  (target median "
-                                        f"<= 40); dropped {live_report['input']['frames_dropped_late']} late frames"))
+        latency, after_cnn = live_report["latency_ms"], live_report["latency_after_cnn_ms"]
+        rows.append(("live latency ms", f"arrival -> pose median {latency['median']:.1f}, p95 {latency['p95']:.1f} "
+                                        f"over {latency['frames']} frames (target median <= 40); CNN done -> pose "
+                                        f"median {after_cnn['median']:.1f}; dropped "
+                                        f"{live_report['input']['frames_dropped_late']} late frames"))
     for name, value in rows:
         print(f"  {name:<22} {value}")  # noqa: T201
 

@@ -87,7 +87,8 @@ class _Track:
     forces: list[FloatArray] = field(default_factory=list)
     rig_roots: list[FloatArray] = field(default_factory=list)
     rig_rotations: list[FloatArray] = field(default_factory=list)
-    latencies: list[float] = field(default_factory=list)
+    latencies: list[float] = field(default_factory=list)  # frame arrival -> pose out
+    latencies_after_detect: list[float] = field(default_factory=list)  # CNN done -> pose out
     no_person: int = 0
     dropped: int = 0
 
@@ -154,6 +155,17 @@ def _paced(frames: Iterator[Frame], fps: float, track: _Track) -> Iterator[tuple
         yield frame, max(due, now)
 
 
+# Per frame: the image (None for recorded keypoints), its keypoints, when it arrived and
+# when the CNN was done with it (perf_counter seconds).
+_Item = tuple[Frame | None, Keypoints, float, float]
+
+
+def _recorded(recording: keypoint_file.KeypointRecording) -> Iterator[_Item]:
+    for keypoints in recording:
+        now = time.perf_counter()
+        yield None, keypoints, now, now
+
+
 def _arrivals(frames: Iterator[Frame]) -> Iterator[tuple[Frame, float]]:
     for frame in frames:
         yield frame, time.perf_counter()
@@ -170,9 +182,7 @@ class _Inputs:
             self.fps, self.size, self.frame_count = recording.fps, recording.image_size, recording.n_frames
             self.recorded_intrinsics = recording.intrinsics
             self.description = {"kind": "keypoint file", "path": spec, "keypoint_set": recording.convention}
-            self._items: Iterator[tuple[Frame | None, Keypoints, float]] = (
-                (None, k, time.perf_counter()) for k in recording
-            )
+            self._items: Iterator[_Item] = _recorded(recording)
             return
         self.source = open_source(spec)
         self.fps, self.size, self.frame_count = self.source.fps, self.source.size, self.source.frame_count
@@ -182,12 +192,15 @@ class _Inputs:
         self.detect = Timed("detect", self.detector.process)
         frames = iter(self.source)
         timed = _paced(frames, self.fps, track) if options.live and not spec.startswith("webcam:") else _arrivals(frames)
+        def detect(item: tuple[Frame, float]) -> tuple[Keypoints, float]:
+            return self.detect(item[0]), time.perf_counter()
+
         self._items = (
-            (frame, keypoints, arrival)
-            for (frame, arrival), keypoints in produce_in_background(timed, lambda item: self.detect(item[0]))
+            (frame, keypoints, arrival, detected)
+            for (frame, arrival), (keypoints, detected) in produce_in_background(timed, detect)
         )
 
-    def __iter__(self) -> Iterator[tuple[Frame | None, Keypoints, float]]:
+    def __iter__(self) -> Iterator[_Item]:
         return self._items
 
     def close(self) -> None:
@@ -209,10 +222,10 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
     started = time.perf_counter()
     try:
         items = iter(inputs)
-        warmup = _first_frames(items, options.calibration_frames, track)
+        warmup = _first_frames(items, options.calibration_frames)
         setup_started = time.perf_counter()
         intrinsics, camera_source = _load_intrinsics(options, inputs.size, inputs.recorded_intrinsics)
-        calibration = calibrate([k for _, k, _ in warmup if has_person(k)], intrinsics, inputs.fps,
+        calibration = calibrate([item[1] for item in warmup if has_person(item[1])], intrinsics, inputs.fps,
                                 options.height, _floor_spec(options.floor), mass=options.mass)
         character = calibration.character
         # Stage II's network is tiny: more intra-op threads only add synchronisation stalls
@@ -233,7 +246,7 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
         T_camera_world = invert_transform(calibration.T_world_camera)
         setup = time.perf_counter() - setup_started
         stream_stats = StageStats("stream")
-        for frame, keypoints, arrival in _chain(warmup, items):
+        for frame, keypoints, arrival, detected in _chain(warmup, items):
             if not has_person(keypoints):
                 track.no_person += 1
             kinematic = fitter(keypoints)
@@ -249,7 +262,9 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
                 streamer.send(pose.t, len(track.times), root, rotations, pose.contacts, pose.contact_forces)
                 stream_stats.add(time.perf_counter() - sent)
             if len(track.times) >= len(warmup):  # the warm-up frames wait for calibration once
-                track.latencies.append(time.perf_counter() - arrival)
+                done = time.perf_counter()
+                track.latencies.append(done - arrival)
+                track.latencies_after_detect.append(done - detected)
             _keep(track, kinematic.q, pose, state.probabilities)
             if preview is not None:
                 _preview_frame(preview, painter, character, intrinsics, T_camera_world, frame, kinematic.q, pose)
@@ -287,8 +302,7 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
         inputs.close()
 
 
-def _first_frames(items: Iterator[tuple[Frame | None, Keypoints, float]], count: int, track: _Track
-                  ) -> list[tuple[Frame | None, Keypoints, float]]:
+def _first_frames(items: Iterator[_Item], count: int) -> list[_Item]:
     """Frames up to the ``count``-th with a person (calibration needs them); the run fails
     when the whole input has nobody in it."""
     warmup, seen = [], 0
@@ -378,7 +392,11 @@ def _report(inputs: _Inputs, options: CaptureOptions, calibration: Calibration, 
     contacts = np.array(track.contacts)
     k = calibration.intrinsics
     stats = [s.stats for s in stages] + ([stream_stats] if stream_stats.samples else [])
-    latencies = np.array(track.latencies) * 1e3
+    def spread(seconds: list[float]) -> dict[str, float]:
+        ms = np.array(seconds) * 1e3
+        return {"median": float(np.median(ms)) if ms.size else 0.0,
+                "p95": float(np.percentile(ms, 95)) if ms.size else 0.0, "frames": int(ms.size)}
+
     return {
         "input": {**inputs.description, "frames": n, "fps": inputs.fps, "image_size": list(inputs.size),
                   "frames_without_person": track.no_person, "frames_dropped_late": track.dropped},
@@ -391,9 +409,8 @@ def _report(inputs: _Inputs, options: CaptureOptions, calibration: Calibration, 
         # Throughput of the frames, less the one-off set-up (calibration, building the stages).
         "fps": n / wall if wall > 0 else 0.0,
         "setup_s": setup,
-        "latency_ms": {"median": float(np.median(latencies)) if latencies.size else 0.0,
-                       "p95": float(np.percentile(latencies, 95)) if latencies.size else 0.0,
-                       "frames": int(latencies.size)},
+        "latency_ms": spread(track.latencies),
+        "latency_after_cnn_ms": spread(track.latencies_after_detect),
         "physics": {"frames": physics_stage.report.frames, "corrected_frames": physics_stage.report.corrected_frames,
                     "fallback_frames": physics_stage.report.fallback_frames,
                     "fallbacks": dict(physics_stage.report.fallbacks)},
