@@ -192,6 +192,7 @@ class _Inputs:
         self.detect = Timed("detect", self.detector.process)
         frames = iter(self.source)
         timed = _paced(frames, self.fps, track) if options.live and not spec.startswith("webcam:") else _arrivals(frames)
+
         def detect(item: tuple[Frame, float]) -> tuple[Keypoints, float]:
             return self.detect(item[0]), time.perf_counter()
 
@@ -252,7 +253,8 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
             kinematic = fitter(keypoints)
             state = contacts(keypoints)
             pose = physics(kinematic, state)
-            root, rotations = pose.q[:3], matrix_to_quat(character.local_rotations(pose.q)[0])
+            if retarget_stage is not None or streamer is not None:
+                root, rotations = pose.q[:3], matrix_to_quat(character.local_rotations(pose.q)[0])
             if retarget_stage is not None:
                 root, rotations = retarget_stage(root, rotations, pose.contacts)
                 track.rig_roots.append(root)
