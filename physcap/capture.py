@@ -392,6 +392,9 @@ def _report(inputs: _Inputs, options: CaptureOptions, calibration: Calibration, 
             wall: float, setup: float) -> dict[str, object]:
     n = len(track.times)
     contacts = np.array(track.contacts)
+    # Skating is judged where Stage II says a foot is planted, the same frames for both poses
+    # (the physics' own contact set also holds feet that merely graze the floor).
+    planted = np.array(track.probabilities)[:, :4] >= 0.5
     k = calibration.intrinsics
     stats = [s.stats for s in stages] + ([stream_stats] if stream_stats.samples else [])
     def spread(seconds: list[float]) -> dict[str, float]:
@@ -417,8 +420,8 @@ def _report(inputs: _Inputs, options: CaptureOptions, calibration: Calibration, 
                     "fallback_frames": physics_stage.report.fallback_frames,
                     "fallbacks": dict(physics_stage.report.fallbacks)},
         "plausibility": {
-            "stage1": plausibility(character, np.array(track.q_kin), contacts, inputs.fps),
-            "final": plausibility(character, np.array(track.q_phys), contacts, inputs.fps),
+            "stage1": plausibility(character, np.array(track.q_kin), planted, inputs.fps),
+            "final": plausibility(character, np.array(track.q_phys), planted, inputs.fps),
         },
         "contact_share": dict(zip(CONTACT_NAMES, contacts.mean(axis=0).tolist())),
     }
