@@ -275,7 +275,8 @@ class PhysicsOptimiser:
         """Forget the motion so far (a new clip or a lost track)."""
         self._q: FloatArray | None = None
         self._qdot = np.zeros(N_Q)
-        self._q_kin_prev = np.zeros(N_Q)
+        self._q_kin_prev = np.zeros(N_Q)  # the previous frame's kinematic pose, corrected
+        self._q_raw_prev = np.zeros(N_Q)  # and as Stage I gave it (or as predicted)
         self._qdot_kin_prev = np.zeros(N_Q)
         self._qdot_kin_smooth = np.zeros(N_Q)
         self._tilt = np.zeros(3)  # accumulated upright correction, rotation vector (rad)
@@ -293,10 +294,12 @@ class PhysicsOptimiser:
         q_kin = np.array(pose.q)
         first = self._q is None
         if not first and not pose.valid:
-            # Stage I had no person (its pose is held or guessed): predict at the smoothed velocity.
-            q_kin = self._q_kin_prev + self._qdot_kin_smooth / self.fps
+            # Stage I had no person (its pose is held or guessed): predict at the smoothed velocity,
+            # from the uncorrected pose (the correction is applied once, below, not compounded).
+            q_kin = self._q_raw_prev + self._qdot_kin_smooth / self.fps
         elif not first:  # unwrap the root yaw and roll so differences never jump by 2 pi
-            q_kin[3:6] = self._q_kin_prev[3:6] + _wrap(q_kin[3:6] - self._q_kin_prev[3:6])
+            q_kin[3:6] = self._q_raw_prev[3:6] + _wrap(q_kin[3:6] - self._q_raw_prev[3:6])
+        self._q_raw_prev = q_kin
         q_kin = self._correct_pose(q_kin, contacts)
         if first:  # the state starts at the first pose; its velocity is known one frame later
             self._q, self._q_kin_prev = q_kin.copy(), q_kin.copy()
@@ -485,27 +488,44 @@ class PhysicsOptimiser:
     # -- pose correction ------------------------------------------------------------------------
 
     def _correct_pose(self, q_kin: FloatArray, contacts: ContactState) -> FloatArray:
-        """Step 1: turn a stationary, unbalanced pose upright, then straighten its legs."""
+        """Step 1: turn a stationary, unbalanced pose upright, then straighten its legs.
+
+        The criteria are checked on Stage I's own pose: once it is balanced, not stationary or
+        has no foot on the floor (a hop), the accumulated correction fades out (a tenth per
+        frame) instead of staying as an offset (measured on a one-leg balance, 49_18: knees
+        and hips left 10-20 degrees straighter than the input for the rest of the clip, MPJPE
+        1.24 of the input's). While the corrected pose is balanced, it is held, not increased.
+        """
         cfg = self.config
-        if not contacts.stationary:
-            self._tilt *= 1.0 - cfg.correction_rate  # fade the correction out instead of jumping back
+        if contacts.stationary and self._unbalanced(q_kin, contacts.contacts):
+            q = self._apply_correction(q_kin)
+            if self._unbalanced(q, contacts.contacts):
+                self._increase_correction(q, contacts.contacts)
+        else:
+            self._tilt *= 1.0 - cfg.correction_rate
             self._straighten *= 1.0 - cfg.correction_rate
-            return self._apply_correction(q_kin) if np.any(self._tilt) or np.any(self._straighten) else q_kin
-        q = self._apply_correction(q_kin)
-        points, support, com = self._support(q, contacts.contacts)
-        if not support.any() or _distance_outside(com[:2], points[support, :2]) <= cfg.support_margin:
-            return q
+        return self._apply_correction(q_kin) if np.any(self._tilt) or np.any(self._straighten) else q_kin
+
+    def _unbalanced(self, q: FloatArray, flags: NDArray[np.bool_]) -> bool:
+        """Whether a foot is on the floor and the CoM projects outside the support (by the margin)."""
+        points, support, com = self._support(q, flags)
+        return bool(support.any()) and _distance_outside(com[:2], points[support, :2]) > self.config.support_margin
+
+    def _increase_correction(self, q: FloatArray, flags: NDArray[np.bool_]) -> None:
+        """One correction step from the corrected pose ``q``: a tenth of its tilt, else of its bent legs."""
+        cfg = self.config
         self.report.corrected_frames += 1
+        pin.framesForwardKinematics(self._model, self._data, q)
         spine = self._data.oMf[self._neck].translation - self._data.oMf[self._pelvis].translation
         theta = float(np.arctan2(np.linalg.norm(spine[:2]), spine[2]))
         if np.degrees(theta) > cfg.upright_tolerance_deg:
             axis = np.cross(spine, [0.0, 0.0, 1.0])
             self._tilt += cfg.correction_rate * theta * axis / np.linalg.norm(axis)
         else:
+            _, support, _ = self._support(q, flags)
             standing = np.tile([support[:2].any(), support[2:].any()], 2)  # only legs that carry weight
             bent = np.maximum(q[self._knees + self._hips], 0.0)
             self._straighten += cfg.correction_rate * bent * standing
-        return self._apply_correction(q_kin)
 
     def _support(self, q: FloatArray,
                  flags: NDArray[np.bool_]) -> tuple[FloatArray, NDArray[np.bool_], FloatArray]:
