@@ -85,7 +85,11 @@ class PhysicsConfig:
     # A flagged point farther than this from its kinematic position is not held: the flag is
     # wrong (a spin on the ball of the foot, a shuffle) and holding it twists the leg apart
     # (measured: 0.8 m ankle errors in a pirouette). Stage I's foot noise is a few cm.
-    release_distance: float = 0.15  # m, horizontal
+    # With Stage II's retrained flags, 0.15 m let a held foot wind up a dancer's spin (05_11:
+    # 0.4 m upper-body errors, 15 kN residual root force) and cost a walk 1.11 of the input's
+    # MPJPE (16_15); 0.12 m: 1.03 there, e_smooth median 0.61 -> 0.60; 0.10 m let the
+    # runners' feet skate (16_35: skating 0.70 of the input's against 0.38 at 0.12 m).
+    release_distance: float = 0.12  # m, horizontal
     step: float = 0.01  # phi at 25 fps, s; at other rates n = round(1 / (fps * step)) steps of 1 / (fps * n)
     # Eq. 5's feed-forward qddot_kin is the change of an exponentially smoothed input velocity
     # (each frame weighs velocity_smoothing; the same velocity predicts frames Stage I dropped).
@@ -124,7 +128,10 @@ class PhysicsConfig:
     force_root_linear_kd: float = 20.0
     force_smoothing_time: float = 0.05  # s; 0 fits every step's demand as it is
     penetration_recovery: float = 0.5  # share of a point's depth below the floor undone per step
-    support_margin: float = 0.05  # m; contact points lie on the feet's centre line, the soles are wider
+    # m; contact points lie on the feet's centre line and the soles are wider. On one foot the
+    # base of support is a line, so 0.05 m flagged a one-leg balance (49_18) as unbalanced on
+    # most frames and its upright correction cost 1.15 of the input's MPJPE; 0.08 m: 1.05.
+    support_margin: float = 0.08
     correction_rate: float = 0.1  # each correction step adds this share of the remaining angle
     upright_tolerance_deg: float = 3.0  # below this spine tilt, knees and hips are straightened instead
     max_root_deviation: float = 1.0  # m from the kinematic root: beyond it the state has diverged

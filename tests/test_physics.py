@@ -76,7 +76,8 @@ def test_stationary_character_leaning_outside_its_support_is_turned_upright(char
     assert optimiser.report.corrected_frames > 0
     assert all(o.status == "ok" for o in out)
     tilts = [spine_tilt_deg(character, o.q) for o in out]
-    assert tilts[0] > 15.0 and tilts[-1] < 12.0  # turned back until balanced (the paper's stop rule)
+    # Turned back until balanced (the paper's stop rule), so by how much depends on the margin.
+    assert tilts[0] > 15.0 and tilts[-1] < 0.7 * tilts[0]
     assert optimiser.report.corrected_frames < 10  # in steps of a tenth of the remaining angle
     com = character.center_of_mass(out[-1].q)
     feet = character.contact_points(out[-1].q)
