@@ -85,7 +85,11 @@ class PhysicsConfig:
     # A flagged point farther than this from its kinematic position is not held: the flag is
     # wrong (a spin on the ball of the foot, a shuffle) and holding it twists the leg apart
     # (measured: 0.8 m ankle errors in a pirouette). Stage I's foot noise is a few cm.
-    release_distance: float = 0.15  # m, horizontal
+    # With Stage II's retrained flags, 0.15 m let a held foot wind up a dancer's spin (05_11:
+    # 0.4 m upper-body errors, 15 kN residual root force) and cost a walk 1.11 of the input's
+    # MPJPE (16_15); 0.12 m: 1.03 there, e_smooth median 0.61 -> 0.60; 0.10 m let the
+    # runners' feet skate (16_35: skating 0.70 of the input's against 0.38 at 0.12 m).
+    release_distance: float = 0.12  # m, horizontal
     step: float = 0.01  # phi at 25 fps, s; at other rates n = round(1 / (fps * step)) steps of 1 / (fps * n)
     # Eq. 5's feed-forward qddot_kin is the change of an exponentially smoothed input velocity
     # (each frame weighs velocity_smoothing; the same velocity predicts frames Stage I dropped).
@@ -124,7 +128,10 @@ class PhysicsConfig:
     force_root_linear_kd: float = 20.0
     force_smoothing_time: float = 0.05  # s; 0 fits every step's demand as it is
     penetration_recovery: float = 0.5  # share of a point's depth below the floor undone per step
-    support_margin: float = 0.05  # m; contact points lie on the feet's centre line, the soles are wider
+    # m; contact points lie on the feet's centre line and the soles are wider. On one foot the
+    # base of support is a line, so 0.05 m flagged a one-leg balance (49_18) as unbalanced on
+    # most frames and its upright correction cost 1.15 of the input's MPJPE; 0.08 m: 1.05.
+    support_margin: float = 0.08
     correction_rate: float = 0.1  # each correction step adds this share of the remaining angle
     upright_tolerance_deg: float = 3.0  # below this spine tilt, knees and hips are straightened instead
     max_root_deviation: float = 1.0  # m from the kinematic root: beyond it the state has diverged
@@ -275,7 +282,8 @@ class PhysicsOptimiser:
         """Forget the motion so far (a new clip or a lost track)."""
         self._q: FloatArray | None = None
         self._qdot = np.zeros(N_Q)
-        self._q_kin_prev = np.zeros(N_Q)
+        self._q_kin_prev = np.zeros(N_Q)  # the previous frame's kinematic pose, corrected
+        self._q_raw_prev = np.zeros(N_Q)  # and as Stage I gave it (or as predicted)
         self._qdot_kin_prev = np.zeros(N_Q)
         self._qdot_kin_smooth = np.zeros(N_Q)
         self._tilt = np.zeros(3)  # accumulated upright correction, rotation vector (rad)
@@ -293,10 +301,12 @@ class PhysicsOptimiser:
         q_kin = np.array(pose.q)
         first = self._q is None
         if not first and not pose.valid:
-            # Stage I had no person (its pose is held or guessed): predict at the smoothed velocity.
-            q_kin = self._q_kin_prev + self._qdot_kin_smooth / self.fps
+            # Stage I had no person (its pose is held or guessed): predict at the smoothed velocity,
+            # from the uncorrected pose (the correction is applied once, below, not compounded).
+            q_kin = self._q_raw_prev + self._qdot_kin_smooth / self.fps
         elif not first:  # unwrap the root yaw and roll so differences never jump by 2 pi
-            q_kin[3:6] = self._q_kin_prev[3:6] + _wrap(q_kin[3:6] - self._q_kin_prev[3:6])
+            q_kin[3:6] = self._q_raw_prev[3:6] + _wrap(q_kin[3:6] - self._q_raw_prev[3:6])
+        self._q_raw_prev = q_kin
         q_kin = self._correct_pose(q_kin, contacts)
         if first:  # the state starts at the first pose; its velocity is known one frame later
             self._q, self._q_kin_prev = q_kin.copy(), q_kin.copy()
@@ -485,27 +495,44 @@ class PhysicsOptimiser:
     # -- pose correction ------------------------------------------------------------------------
 
     def _correct_pose(self, q_kin: FloatArray, contacts: ContactState) -> FloatArray:
-        """Step 1: turn a stationary, unbalanced pose upright, then straighten its legs."""
+        """Step 1: turn a stationary, unbalanced pose upright, then straighten its legs.
+
+        The criteria are checked on Stage I's own pose: once it is balanced, not stationary or
+        has no foot on the floor (a hop), the accumulated correction fades out (a tenth per
+        frame) instead of staying as an offset (measured on a one-leg balance, 49_18: knees
+        and hips left 10-20 degrees straighter than the input for the rest of the clip, MPJPE
+        1.24 of the input's). While the corrected pose is balanced, it is held, not increased.
+        """
         cfg = self.config
-        if not contacts.stationary:
-            self._tilt *= 1.0 - cfg.correction_rate  # fade the correction out instead of jumping back
+        if contacts.stationary and self._unbalanced(q_kin, contacts.contacts):
+            q = self._apply_correction(q_kin)
+            if self._unbalanced(q, contacts.contacts):
+                self._increase_correction(q, contacts.contacts)
+        else:
+            self._tilt *= 1.0 - cfg.correction_rate
             self._straighten *= 1.0 - cfg.correction_rate
-            return self._apply_correction(q_kin) if np.any(self._tilt) or np.any(self._straighten) else q_kin
-        q = self._apply_correction(q_kin)
-        points, support, com = self._support(q, contacts.contacts)
-        if not support.any() or _distance_outside(com[:2], points[support, :2]) <= cfg.support_margin:
-            return q
+        return self._apply_correction(q_kin) if np.any(self._tilt) or np.any(self._straighten) else q_kin
+
+    def _unbalanced(self, q: FloatArray, flags: NDArray[np.bool_]) -> bool:
+        """Whether a foot is on the floor and the CoM projects outside the support (by the margin)."""
+        points, support, com = self._support(q, flags)
+        return bool(support.any()) and _distance_outside(com[:2], points[support, :2]) > self.config.support_margin
+
+    def _increase_correction(self, q: FloatArray, flags: NDArray[np.bool_]) -> None:
+        """One correction step from the corrected pose ``q``: a tenth of its tilt, else of its bent legs."""
+        cfg = self.config
         self.report.corrected_frames += 1
+        pin.framesForwardKinematics(self._model, self._data, q)
         spine = self._data.oMf[self._neck].translation - self._data.oMf[self._pelvis].translation
         theta = float(np.arctan2(np.linalg.norm(spine[:2]), spine[2]))
         if np.degrees(theta) > cfg.upright_tolerance_deg:
             axis = np.cross(spine, [0.0, 0.0, 1.0])
             self._tilt += cfg.correction_rate * theta * axis / np.linalg.norm(axis)
         else:
+            _, support, _ = self._support(q, flags)
             standing = np.tile([support[:2].any(), support[2:].any()], 2)  # only legs that carry weight
             bent = np.maximum(q[self._knees + self._hips], 0.0)
             self._straighten += cfg.correction_rate * bent * standing
-        return self._apply_correction(q_kin)
 
     def _support(self, q: FloatArray,
                  flags: NDArray[np.bool_]) -> tuple[FloatArray, NDArray[np.bool_], FloatArray]:
