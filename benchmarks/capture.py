@@ -19,7 +19,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 
 from physcap.capture import CaptureOptions, capture
 from physcap.detect import MediaPipePose

@@ -12,12 +12,10 @@ import numpy as np
 import torch
 
 from physcap import contact_labels as cl
-from physcap.contact_data import INPUT_POINTS, LABEL_POINTS, load_views, resample
+from physcap.contact_data import LABEL_POINTS, load_views, resample
 from physcap.contact_training import EVAL_SEED, EVAL_VIEWS, HELD_OUT, evaluate, format_scores, load_baseline
 from physcap.contacts import DEFAULT_WEIGHTS, ContactDetector, load_model, predict_sequence
-from physcap.conventions import MEDIAPIPE_33
 from physcap.mocap import load_points
-from physcap.records import Keypoints
 
 CMU = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap" / "cmu"
 
@@ -25,12 +23,7 @@ CMU = Path(__file__).resolve().parents[2] / "shared" / "data" / "mocap" / "cmu"
 def inference_cost(views: list) -> None:
     torch.set_num_threads(1)
     view = max(views, key=lambda v: len(v.times))
-    index = [MEDIAPIPE_33.index(next(k for k, p in MEDIAPIPE_33.points.items() if p == point)) for point in INPUT_POINTS]
-    frames = []
-    for xy, confidence, t in zip(view.image_xy, view.confidence, view.times):
-        full_xy, full_conf = np.zeros((33, 2)), np.zeros(33)
-        full_xy[index], full_conf[index] = xy, confidence
-        frames.append(Keypoints(float(t), "mediapipe33", full_xy, np.zeros((33, 3)), full_conf, view.image_size))
+    frames = view.keypoints()
     detector = ContactDetector()
     costs = []
     for keypoints in frames:

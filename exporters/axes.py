@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from physcap.errors import ConfigError
-from physcap.geometry import R_ZUP_YUP, quat_multiply, quat_to_matrix
+from physcap.geometry import R_ZUP_YUP, quat_to_matrix
 from physcap.records import Clip, Skeleton
 
 FloatArray = NDArray[np.float64]

@@ -26,9 +26,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from physcap.errors import ConfigError, FormatError
+from physcap.geometry import quat_multiply
 from physcap.records import Clip, Skeleton
 
-from .axes import R_WORLD_FILE, FloatArray, check_units, frame_rate, quat_multiply, rotate_quats, to_file
+from .axes import R_WORLD_FILE, FloatArray, check_units, frame_rate, rotate_quats, to_file
 
 _ROTATION_CHANNELS = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
 _POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")

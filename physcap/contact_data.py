@@ -22,6 +22,7 @@ from .contact_labels import label_contacts, label_stationary
 from .conventions import MEDIAPIPE_33
 from .errors import FormatError
 from .mocap import MocapPoints, load_points
+from .records import Keypoints
 
 FloatArray = NDArray[np.float64]
 
@@ -49,6 +50,19 @@ class View:
     times: FloatArray
     labels: NDArray[np.bool_]
     image_size: tuple[int, int]
+
+    def keypoints(self) -> list[Keypoints]:
+        """Per frame, the view as a MediaPipe-33 detector record (other landmarks unseen)."""
+        index = [MEDIAPIPE_33.index(next(k for k, p in MEDIAPIPE_33.points.items() if p == point))
+                 for point in INPUT_POINTS]
+        n = len(MEDIAPIPE_33.names)
+        frames = []
+        for xy, confidence, t in zip(self.image_xy, self.confidence, self.times):
+            full_xy, full_conf = np.zeros((n, 2)), np.zeros(n)
+            full_xy[index], full_conf[index] = xy, confidence
+            frames.append(Keypoints(float(t), MEDIAPIPE_33.name, full_xy, np.zeros((n, 3)), full_conf,
+                                    self.image_size))
+        return frames
 
 
 def clip_category(description: str) -> str:

@@ -14,9 +14,8 @@ import torch
 from shared_paths import CMU
 
 from physcap import contact_training as ct
-from physcap.contact_data import INPUT_POINTS, load_views
+from physcap.contact_data import load_views
 from physcap.contacts import DEFAULT_WEIGHTS, ContactDetector, load_model, predict_sequence
-from physcap.conventions import MEDIAPIPE_33
 from physcap.errors import ConfigError, FormatError
 from physcap.records import Keypoints
 
@@ -35,16 +34,6 @@ def walk_view(walk_views):
     return next(v for v in walk_views if v.clip == "02_01")
 
 
-def mediapipe_frames(view) -> list[Keypoints]:
-    index = [MEDIAPIPE_33.index(next(k for k, p in MEDIAPIPE_33.points.items() if p == point)) for point in INPUT_POINTS]
-    frames = []
-    for xy, confidence, t in zip(view.image_xy, view.confidence, view.times):
-        full_xy, full_conf = np.zeros((33, 2)), np.zeros(33)
-        full_xy[index], full_conf[index] = xy, confidence
-        frames.append(Keypoints(float(t), "mediapipe33", full_xy, np.zeros((33, 3)), full_conf, view.image_size))
-    return frames
-
-
 def test_shipped_weights_are_small_and_load_without_code() -> None:
     assert DEFAULT_WEIGHTS.stat().st_size <= 5 * 2**20
     saved = torch.load(DEFAULT_WEIGHTS, weights_only=True)
@@ -54,7 +43,7 @@ def test_shipped_weights_are_small_and_load_without_code() -> None:
 
 def test_live_stage_matches_the_batch_function_and_resets(walk_view) -> None:
     detector = ContactDetector()
-    frames = mediapipe_frames(walk_view)
+    frames = walk_view.keypoints()
     live = np.array([detector.process(k).probabilities for k in frames])
     batch = predict_sequence(detector.model, walk_view.image_xy, walk_view.confidence, walk_view.times)
     np.testing.assert_allclose(live, batch, atol=1e-5)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 from shared_paths import CMU
 from typer.testing import CliRunner
@@ -13,7 +12,6 @@ from typer.testing import CliRunner
 import exporters
 from physcap.cli import app
 from physcap.errors import RetargetError
-from physcap.records import Clip
 from retarget.batch import Options, read_clip, retarget_files, summary
 from retarget.reference import reference_rig
 from retarget.rig import description_from_rig

@@ -9,7 +9,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 from stream_fixtures import load_cmu
 
 from physcap.stream.protocol import StreamPose
