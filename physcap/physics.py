@@ -79,9 +79,12 @@ class PhysicsConfig:
     # at up to sigma: at anchor_gain * distance, within the sigma bound (the box for the
     # point's velocity narrows from [-sigma, sigma] at the anchor to the one speed sigma
     # towards it when far). Without it, a foot stays wherever it landed, noise included
-    # (measured: standing ankles 10 mm worse than the input's).
+    # (measured: standing ankles 10 mm worse than the input's). Gain 10 pulled a landed foot
+    # back across its landing error too hard against the leg (49_02: MPJPE 1.10 of the
+    # input's, walks 1.02-1.03); 3: 1.06 and 0.99-1.01, e_smooth median 0.595 -> 0.577;
+    # 0 (no anchor): 1.06 on 49_02 but standing 14_37 1.011 -> 1.038.
     anchor_rate: float = 0.1
-    anchor_gain: float = 10.0  # 1/s
+    anchor_gain: float = 3.0  # 1/s
     # A flagged point farther than this from its kinematic position is not held: the flag is
     # wrong (a spin on the ball of the foot, a shuffle) and holding it twists the leg apart
     # (measured: 0.8 m ankle errors in a pirouette). Stage I's foot noise is a few cm.
