@@ -10,9 +10,11 @@ file are exactly the world positions rotated and scaled.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
 
 from physcap.errors import ConfigError
 from physcap.geometry import R_ZUP_YUP, quat_to_matrix
@@ -88,3 +90,14 @@ def rest_matrices(skeleton: Skeleton) -> tuple[FloatArray, FloatArray]:
         if parent >= 0:
             world[j] = world[parent] @ local[j]
     return local, world
+
+
+def euler_degrees(rotations: Rotation, sequence: str) -> FloatArray:
+    """Euler angles (..., 3) in degrees of scipy ``sequence`` (upper case: intrinsic).
+
+    At gimbal lock scipy warns and sets the third angle to zero; the angles still give the
+    same rotation, so the file is right and the warning is noise for a writer.
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "Gimbal lock detected", UserWarning)
+        return rotations.as_euler(sequence, degrees=True)

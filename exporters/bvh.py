@@ -17,7 +17,6 @@ animates rotations and the root position only.
 from __future__ import annotations
 
 import re
-import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,7 +28,7 @@ from physcap.errors import ConfigError, FormatError
 from physcap.geometry import quat_multiply
 from physcap.records import Clip, Skeleton
 
-from .axes import R_WORLD_FILE, FloatArray, check_units, frame_rate, rotate_quats, to_file
+from .axes import R_WORLD_FILE, FloatArray, check_units, euler_degrees, frame_rate, rotate_quats, to_file
 
 _ROTATION_CHANNELS = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}
 _POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
@@ -267,10 +266,7 @@ def dumps(
     for order in set(orders):
         joints = [j for j in channel_joints if orders[j] == order]
         quats = file_clip.rotations[:, joints].reshape(-1, 4)
-        with warnings.catch_warnings():
-            # At gimbal lock scipy sets the third angle to zero; the angles still give the rotation.
-            warnings.filterwarnings("ignore", "Gimbal lock detected", UserWarning)
-            euler = Rotation.from_quat(quats).as_euler(order, degrees=True)
+        euler = euler_degrees(Rotation.from_quat(quats), order)
         angles[:, joints] = euler.reshape(clip.n_frames, len(joints), 3)
     motion = np.concatenate([file_clip.root_positions, angles[:, channel_joints].reshape(clip.n_frames, -1)], axis=1)
     lines += ["MOTION", f"Frames: {clip.n_frames}", f"Frame Time: {1.0 / frame_rate(clip):.9g}"]

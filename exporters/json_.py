@@ -23,7 +23,7 @@ from physcap.errors import ConfigError, FormatError
 from physcap.geometry import quat_multiply
 from physcap.records import Clip, Skeleton
 
-from .axes import from_file, frame_rate, to_file
+from .axes import euler_degrees, from_file, frame_rate, to_file
 
 FloatArray = NDArray[np.float64]
 
@@ -40,7 +40,7 @@ _ORDERS = ("XYZ", "XZY", "YZX", "YXZ", "ZXY", "ZYX")
 def _euler(rotations: Rotation, order: str) -> FloatArray:
     """X, Y, Z angles (..., 3), degrees, of FBX rotation order ``order`` (first letter applied
     first, about the parent's fixed axes)."""
-    angles = rotations.as_euler(order.lower(), degrees=True)  # in the order's sequence
+    angles = euler_degrees(rotations, order.lower())  # in the order's sequence
     return angles[..., [order.index(axis) for axis in "XYZ"]]
 
 
