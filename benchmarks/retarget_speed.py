@@ -1,7 +1,7 @@
 """Retargeting benchmark: identity, round trips through every preset rig, feet on real clips,
 throughput and process scaling.
 
-    PYTHONPATH=. /tmp/venv/bin/python benchmarks/retarget_speed.py [--quick]
+    .venv/bin/python benchmarks/retarget_speed.py [--quick]
 
 Prints medians and ratios against the targets of issue #7.
 """

@@ -1,7 +1,7 @@
 """Stage I benchmark: accuracy on real mocap seen by a known camera, reprojection on real video,
 and the speed of the CNN and of the kinematic fit.
 
-    PYTHONPATH=. /tmp/venv/bin/python benchmarks/stage1.py [--quick]
+    .venv/bin/python benchmarks/stage1.py [--quick]
 
 Prints medians and means per clip and the targets they are held to (issue #3):
 mocap MPJPE <= 25 mm and root <= 30 mm; video reprojection <= 8 px at 640 px wide; fit

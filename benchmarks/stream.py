@@ -8,7 +8,7 @@
 2. Sender cost with nobody listening (ICMP refusals swallowed): median and p99 per
    ``Streamer.send`` for the own binary format and VMC. Target: <= 50 us per frame.
 
-    PYTHONPATH=. /tmp/venv/bin/python benchmarks/stream.py [--seconds 60]
+    .venv/bin/python benchmarks/stream.py [--seconds 60]
 """
 
 from __future__ import annotations
