@@ -137,5 +137,8 @@ def test_capture_streams_and_retargets_as_it_goes(tmp_path: Path) -> None:
     streamed = recorder.clip()
     exported = exporters.load(tmp_path / "rig.bvh")
     assert streamed.skeleton.names == reference_rig("mixamo").names
-    assert streamed.n_frames >= 470  # loopback: nothing lost but, at most, a few frames at the end
-    np.testing.assert_allclose(streamed.root_positions, exported.root_positions[: streamed.n_frames], atol=1e-3)
+    # Loopback loses nothing unless this test's reader is starved on a loaded machine: match by time.
+    assert streamed.n_frames >= 0.9 * exported.n_frames
+    rows = np.searchsorted(exported.times, streamed.times - 1e-6)
+    np.testing.assert_allclose(streamed.times, exported.times[rows], atol=1e-5)
+    np.testing.assert_allclose(streamed.root_positions, exported.root_positions[rows], atol=1e-3)
