@@ -257,7 +257,7 @@ class VmcEncoder:
 
     def bones(self, pose: StreamPose) -> tuple[FloatArray, FloatArray]:
         """Root position (3,) and per-bone (B, 7) position + ``quat_xyzw``, in Unity axes."""
-        local = np.vstack([pose.rotations, _IDENTITY])
+        local = np.concatenate((pose.rotations, _IDENTITY))
         chain = local[self._paths[:, 0]]
         for column in self._paths.T[1:]:  # only rigs with joints between mapped ones
             chain = np.einsum("ijk,bj,bk->bi", self._product, chain, local[column])
@@ -268,7 +268,7 @@ class VmcEncoder:
             world = quat_multiply(world, local[j])
         values = np.zeros((len(self.bone_names), 7))
         values[:, :3] = self.bone_positions
-        values[:, 3:] = np.einsum("bij,bj->bi", self._maps, chain)
+        values[:, 3:] = (self._maps @ chain[:, :, None])[:, :, 0]
         hips_unity = M_UNITY_WORLD @ hips
         values[self._hips, :3] = (0.0, hips_unity[1], 0.0)
         return np.array([hips_unity[0], 0.0, hips_unity[2]]), values
