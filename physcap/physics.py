@@ -99,8 +99,11 @@ class PhysicsConfig:
     # The raw causal second difference is one frame late and the noisiest term: measured on
     # the bench, gain 1 on it raised e_smooth by a fifth; without any feed-forward, fast limbs
     # trail (PA-MPJPE 14.6 -> 18.0 mm on a walk). Gain 0.5 on the smoothed one: 16.4 mm.
+    # Smoothing weight 0.5 let the velocity lag a run's and a jump's take-offs (with the force
+    # fit below at 0.02 s: MPJPE 1.05 of the input's on 16_35 and 49_02); 0.7: 1.03 on both,
+    # e_smooth median 0.583 -> 0.596; 0.6 was worse on all three worst clips.
     kinematic_acceleration_gain: float = 0.5
-    velocity_smoothing: float = 0.5
+    velocity_smoothing: float = 0.7
     acceleration_weight: float = 1.0  # weight of |qddot - qddot_des|^2
     # Eq. 10's weights (the paper gives none): per unit of |qddot - qddot_des|^2, in
     # (rad/s^2 per N m)^2. The residual root wrench costs five times a joint torque, so the
@@ -129,7 +132,11 @@ class PhysicsConfig:
     # The QP still tracks the paper's gains; what the forces do not carry goes to the residual.
     force_root_linear_kp: float = 100.0
     force_root_linear_kd: float = 20.0
-    force_smoothing_time: float = 0.05  # s; 0 fits every step's demand as it is
+    # 0.05 s delayed a runner's push-off: the root left the floor too slowly and flew 35-50 mm
+    # under the truth (16_35: MPJPE 1.056 of the input's, root height error 24 mm against the
+    # input's 17). 0.02 s: 1.037 there, walking step peak 1.26 -> 1.35 BW; 0 (no low-pass):
+    # 1.024 but walking peaks 1.51 BW, over the 1.5 target.
+    force_smoothing_time: float = 0.02  # s; 0 fits every step's demand as it is
     penetration_recovery: float = 0.5  # share of a point's depth below the floor undone per step
     # m; contact points lie on the feet's centre line and the soles are wider. On one foot the
     # base of support is a line, so 0.05 m flagged a one-leg balance (49_18) as unbalanced on
