@@ -3,8 +3,9 @@
 Per input frame, ``PhysicsOptimiser.process`` runs:
 
 1. pose correction: while the subject is stationary and the centre of gravity projects
-   outside the base of support, the kinematic pose is turned upright about the horizontal
-   axis (accumulating steps of theta/10), then its knees and hips are straightened the same way;
+   outside the base of support, the kinematic pose is turned about the horizontal axis that
+   brings it back (accumulating steps of theta/10, theta the spine's tilt), then its knees and
+   hips are straightened the same way;
 2. ``n`` times (``n * step = 1 / fps``; 4 x 0.01 s at 25 fps):
    (a) PD desired accelerations (Eq. 5) towards the kinematic pose, sampled at the step's time
        on the line between the previous and the current input frame (causal: no future frame,
@@ -205,21 +206,23 @@ def _friction_pyramid(n_points: int, mu_bar: float) -> FloatArray:
     return G
 
 
-def _distance_outside(point: FloatArray, vertices: FloatArray) -> float:
-    """Distance (m) from a 2D point to the convex hull of a few 2D vertices; 0 inside."""
+def _offset_outside(point: FloatArray, vertices: FloatArray) -> FloatArray:
+    """2D vector to a point from the nearest point of the convex hull of a few 2D vertices; 0 inside."""
     hull = _convex_hull(vertices)
     if len(hull) >= 3 and all(
         (b[0] - a[0]) * (point[1] - a[1]) - (b[1] - a[1]) * (point[0] - a[0]) >= 0.0
         for a, b in zip(hull, np.roll(hull, -1, axis=0))
     ):
-        return 0.0
+        return np.zeros(2)
     if len(hull) == 1:
-        return float(np.linalg.norm(point - hull[0]))
-    best = np.inf
+        return point - hull[0]
+    best = point - hull[0]
     for a, b in zip(hull, np.roll(hull, -1, axis=0)):
         ab = b - a
         s = np.clip(np.dot(point - a, ab) / max(np.dot(ab, ab), 1e-12), 0.0, 1.0)
-        best = min(best, float(np.linalg.norm(point - (a + s * ab))))
+        offset = point - (a + s * ab)
+        if np.dot(offset, offset) < np.dot(best, best):
+            best = offset
     return best
 
 
@@ -526,20 +529,30 @@ class PhysicsOptimiser:
     def _unbalanced(self, q: FloatArray, flags: NDArray[np.bool_]) -> bool:
         """Whether a foot is on the floor and the CoM projects outside the support (by the margin)."""
         points, support, com = self._support(q, flags)
-        return bool(support.any()) and _distance_outside(com[:2], points[support, :2]) > self.config.support_margin
+        return (bool(support.any())
+                and float(np.linalg.norm(_offset_outside(com[:2], points[support, :2]))) > self.config.support_margin)
 
     def _increase_correction(self, q: FloatArray, flags: NDArray[np.bool_]) -> None:
-        """One correction step from the corrected pose ``q``: a tenth of its tilt, else of its bent legs."""
+        """One correction step from the unbalanced pose ``q``: a tenth of its tilt, else of its bent legs.
+
+        The tilt turns the body about the horizontal axis that moves its CoM back towards the
+        base of support (the paper: "towards a posture for which CoG projects inside BoS"),
+        by a tenth of the spine's angle to the vertical. Turning the spine itself upright
+        moved the CoM sideways or further out where the lean and the imbalance differ (a
+        one-leg balance, 49_18: the tilt grew to 4.3 degrees and was held, MPJPE 1.035 of the
+        input's; turned towards the support: 0.916, e_smooth median 0.596 -> 0.584).
+        """
         cfg = self.config
         self.report.corrected_frames += 1
         pin.framesForwardKinematics(self._model, self._data, q)
         spine = self._data.oMf[self._neck].translation - self._data.oMf[self._pelvis].translation
         theta = float(np.arctan2(np.linalg.norm(spine[:2]), spine[2]))
+        points, support, com = self._support(q, flags)
         if np.degrees(theta) > cfg.upright_tolerance_deg:
-            axis = np.cross(spine, [0.0, 0.0, 1.0])
+            outside = _offset_outside(com[:2], points[support, :2])  # nonzero: q is unbalanced
+            axis = np.array([outside[1], -outside[0], 0.0])  # outside x z: turns the CoM back
             self._tilt += cfg.correction_rate * theta * axis / np.linalg.norm(axis)
         else:
-            _, support, _ = self._support(q, flags)
             standing = np.tile([support[:2].any(), support[2:].any()], 2)  # only legs that carry weight
             bent = np.maximum(q[self._knees + self._hips], 0.0)
             self._straighten += cfg.correction_rate * bent * standing

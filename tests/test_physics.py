@@ -9,7 +9,7 @@ import pytest
 
 from physcap.character import Character
 from physcap.errors import ConfigError
-from physcap.physics import GRAVITY, PhysicsConfig, PhysicsOptimiser, _BoxQP, _distance_outside
+from physcap.physics import GRAVITY, PhysicsConfig, PhysicsOptimiser, _BoxQP, _offset_outside
 from physcap.records import ContactState, KinematicPose
 
 ALL_CONTACT = ContactState(0.0, np.ones(5))  # four contacts and stationary
@@ -82,7 +82,7 @@ def test_stationary_character_leaning_outside_its_support_is_turned_upright(char
     com = character.center_of_mass(out[-1].q)
     feet = character.contact_points(out[-1].q)
     # The corrected target is balanced; the simulated feet, held by friction, follow it within 1 cm.
-    assert _distance_outside(com[:2], feet[:, :2]) <= optimiser.config.support_margin + 0.01
+    assert np.linalg.norm(_offset_outside(com[:2], feet[:, :2])) <= optimiser.config.support_margin + 0.01
 
 
 def test_non_stationary_leaning_character_is_left_leaning(character: Character) -> None:
@@ -188,3 +188,12 @@ def test_reset_forgets_the_motion(character: Character) -> None:
     optimiser.reset()
     first = optimiser.process(pose(0.0, q0), ALL_CONTACT)
     assert np.abs(first.q - q0).max() < 1e-4 and optimiser.report.frames == 1
+
+
+def test_offset_outside_points_from_the_nearest_hull_point() -> None:
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.5, 0.5]])
+    np.testing.assert_allclose(_offset_outside(np.array([2.0, 0.25]), square), [1.0, 0.0])
+    np.testing.assert_allclose(_offset_outside(np.array([-0.3, -0.4]), square), [-0.3, -0.4])
+    np.testing.assert_allclose(_offset_outside(np.array([0.4, 0.6]), square), [0.0, 0.0])
+    line = np.array([[0.0, 0.0], [0.0, 0.2]])  # one foot: its heel and forefoot
+    np.testing.assert_allclose(_offset_outside(np.array([0.1, 0.1]), line), [0.1, 0.0])
