@@ -73,7 +73,11 @@ class PhysicsConfig:
     root_linear_kd: float = 80.0
     friction: float = 0.8  # mu; the pyramid's half-width is mu / sqrt(2) (inner approximation)
     contact_height: float = 0.1  # psi, m: a flagged contact point counts only below this height
-    tangential_speed: float = 0.1  # sigma, m/s: sliding allowed to a point in contact (not in the paper)
+    # sigma, m/s: sliding allowed to a point in contact (not in the paper). 0.1 held a landed
+    # foot where Stage I's noise had put it and bent the leg towards the kinematic one (49_02,
+    # a jump: MPJPE 1.034 of the input's, knees and ankles 10 mm worse); 0.13: 1.022 there,
+    # worst clip 1.034 -> 1.027, skating median 0.197 -> 0.214; 0.15: the same worst, skating 0.243.
+    tangential_speed: float = 0.13
     # A planted point's horizontal target (its anchor) is the mean of the kinematic point's
     # positions since the plant began (a running mean, but each frame weighs at least
     # anchor_rate, so a wrongly flagged moving foot is followed). The point slides towards it
