@@ -140,8 +140,10 @@ class PhysicsConfig:
     # 0.05 s delayed a runner's push-off: the root left the floor too slowly and flew 35-50 mm
     # under the truth (16_35: MPJPE 1.056 of the input's, root height error 24 mm against the
     # input's 17). 0.02 s: 1.037 there, walking step peak 1.26 -> 1.35 BW; 0 (no low-pass):
-    # 1.024 but walking peaks 1.51 BW, over the 1.5 target.
-    force_smoothing_time: float = 0.02  # s; 0 fits every step's demand as it is
+    # 1.024 but walking peaks 1.51 BW, over the 1.5 target. With sigma 0.13 m/s, 0.01 s (one
+    # step: each step's demand weighs half): worst clip 1.027 -> 1.020 (16_35 1.019), walking
+    # step peak 1.40 -> 1.46 BW, standing 0.98 -> 1.01 BW.
+    force_smoothing_time: float = 0.01  # s; 0 fits every step's demand as it is
     penetration_recovery: float = 0.5  # share of a point's depth below the floor undone per step
     # m; contact points lie on the feet's centre line and the soles are wider. On one foot the
     # base of support is a line, so 0.05 m flagged a one-leg balance (49_18) as unbalanced on
