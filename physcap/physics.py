@@ -3,8 +3,9 @@
 Per input frame, ``PhysicsOptimiser.process`` runs:
 
 1. pose correction: while the subject is stationary and the centre of gravity projects
-   outside the base of support, the kinematic pose is turned upright about the horizontal
-   axis (accumulating steps of theta/10), then its knees and hips are straightened the same way;
+   outside the base of support, the kinematic pose is turned about the horizontal axis that
+   brings it back (accumulating steps of theta/10, theta the spine's tilt), then its knees and
+   hips are straightened the same way;
 2. ``n`` times (``n * step = 1 / fps``; 4 x 0.01 s at 25 fps):
    (a) PD desired accelerations (Eq. 5) towards the kinematic pose, sampled at the step's time
        on the line between the previous and the current input frame (causal: no future frame,
@@ -72,7 +73,11 @@ class PhysicsConfig:
     root_linear_kd: float = 80.0
     friction: float = 0.8  # mu; the pyramid's half-width is mu / sqrt(2) (inner approximation)
     contact_height: float = 0.1  # psi, m: a flagged contact point counts only below this height
-    tangential_speed: float = 0.1  # sigma, m/s: sliding allowed to a point in contact (not in the paper)
+    # sigma, m/s: sliding allowed to a point in contact (not in the paper). 0.1 held a landed
+    # foot where Stage I's noise had put it and bent the leg towards the kinematic one (49_02,
+    # a jump: MPJPE 1.034 of the input's, knees and ankles 10 mm worse); 0.13: 1.022 there,
+    # worst clip 1.034 -> 1.027, skating median 0.197 -> 0.214; 0.15: the same worst, skating 0.243.
+    tangential_speed: float = 0.13
     # A planted point's horizontal target (its anchor) is the mean of the kinematic point's
     # positions since the plant began (a running mean, but each frame weighs at least
     # anchor_rate, so a wrongly flagged moving foot is followed). The point slides towards it
@@ -99,8 +104,11 @@ class PhysicsConfig:
     # The raw causal second difference is one frame late and the noisiest term: measured on
     # the bench, gain 1 on it raised e_smooth by a fifth; without any feed-forward, fast limbs
     # trail (PA-MPJPE 14.6 -> 18.0 mm on a walk). Gain 0.5 on the smoothed one: 16.4 mm.
+    # Smoothing weight 0.5 let the velocity lag a run's and a jump's take-offs (with the force
+    # fit below at 0.02 s: MPJPE 1.05 of the input's on 16_35 and 49_02); 0.7: 1.03 on both,
+    # e_smooth median 0.583 -> 0.596; 0.6 was worse on all three worst clips.
     kinematic_acceleration_gain: float = 0.5
-    velocity_smoothing: float = 0.5
+    velocity_smoothing: float = 0.7
     acceleration_weight: float = 1.0  # weight of |qddot - qddot_des|^2
     # Eq. 10's weights (the paper gives none): per unit of |qddot - qddot_des|^2, in
     # (rad/s^2 per N m)^2. The residual root wrench costs five times a joint torque, so the
@@ -129,7 +137,13 @@ class PhysicsConfig:
     # The QP still tracks the paper's gains; what the forces do not carry goes to the residual.
     force_root_linear_kp: float = 100.0
     force_root_linear_kd: float = 20.0
-    force_smoothing_time: float = 0.05  # s; 0 fits every step's demand as it is
+    # 0.05 s delayed a runner's push-off: the root left the floor too slowly and flew 35-50 mm
+    # under the truth (16_35: MPJPE 1.056 of the input's, root height error 24 mm against the
+    # input's 17). 0.02 s: 1.037 there, walking step peak 1.26 -> 1.35 BW; 0 (no low-pass):
+    # 1.024 but walking peaks 1.51 BW, over the 1.5 target. With sigma 0.13 m/s, 0.01 s (one
+    # step: each step's demand weighs half): worst clip 1.027 -> 1.020 (16_35 1.019), walking
+    # step peak 1.40 -> 1.46 BW, standing 0.98 -> 1.01 BW.
+    force_smoothing_time: float = 0.01  # s; 0 fits every step's demand as it is
     penetration_recovery: float = 0.5  # share of a point's depth below the floor undone per step
     # m; contact points lie on the feet's centre line and the soles are wider. On one foot the
     # base of support is a line, so 0.05 m flagged a one-leg balance (49_18) as unbalanced on
@@ -198,21 +212,23 @@ def _friction_pyramid(n_points: int, mu_bar: float) -> FloatArray:
     return G
 
 
-def _distance_outside(point: FloatArray, vertices: FloatArray) -> float:
-    """Distance (m) from a 2D point to the convex hull of a few 2D vertices; 0 inside."""
+def _offset_outside(point: FloatArray, vertices: FloatArray) -> FloatArray:
+    """2D vector to a point from the nearest point of the convex hull of a few 2D vertices; 0 inside."""
     hull = _convex_hull(vertices)
     if len(hull) >= 3 and all(
         (b[0] - a[0]) * (point[1] - a[1]) - (b[1] - a[1]) * (point[0] - a[0]) >= 0.0
         for a, b in zip(hull, np.roll(hull, -1, axis=0))
     ):
-        return 0.0
+        return np.zeros(2)
     if len(hull) == 1:
-        return float(np.linalg.norm(point - hull[0]))
-    best = np.inf
+        return point - hull[0]
+    best = point - hull[0]
     for a, b in zip(hull, np.roll(hull, -1, axis=0)):
         ab = b - a
         s = np.clip(np.dot(point - a, ab) / max(np.dot(ab, ab), 1e-12), 0.0, 1.0)
-        best = min(best, float(np.linalg.norm(point - (a + s * ab))))
+        offset = point - (a + s * ab)
+        if np.dot(offset, offset) < np.dot(best, best):
+            best = offset
     return best
 
 
@@ -519,20 +535,30 @@ class PhysicsOptimiser:
     def _unbalanced(self, q: FloatArray, flags: NDArray[np.bool_]) -> bool:
         """Whether a foot is on the floor and the CoM projects outside the support (by the margin)."""
         points, support, com = self._support(q, flags)
-        return bool(support.any()) and _distance_outside(com[:2], points[support, :2]) > self.config.support_margin
+        return (bool(support.any())
+                and float(np.linalg.norm(_offset_outside(com[:2], points[support, :2]))) > self.config.support_margin)
 
     def _increase_correction(self, q: FloatArray, flags: NDArray[np.bool_]) -> None:
-        """One correction step from the corrected pose ``q``: a tenth of its tilt, else of its bent legs."""
+        """One correction step from the unbalanced pose ``q``: a tenth of its tilt, else of its bent legs.
+
+        The tilt turns the body about the horizontal axis that moves its CoM back towards the
+        base of support (the paper: "towards a posture for which CoG projects inside BoS"),
+        by a tenth of the spine's angle to the vertical. Turning the spine itself upright
+        moved the CoM sideways or further out where the lean and the imbalance differ (a
+        one-leg balance, 49_18: the tilt grew to 4.3 degrees and was held, MPJPE 1.035 of the
+        input's; turned towards the support: 0.916, e_smooth median 0.596 -> 0.584).
+        """
         cfg = self.config
         self.report.corrected_frames += 1
         pin.framesForwardKinematics(self._model, self._data, q)
         spine = self._data.oMf[self._neck].translation - self._data.oMf[self._pelvis].translation
         theta = float(np.arctan2(np.linalg.norm(spine[:2]), spine[2]))
+        points, support, com = self._support(q, flags)
         if np.degrees(theta) > cfg.upright_tolerance_deg:
-            axis = np.cross(spine, [0.0, 0.0, 1.0])
+            outside = _offset_outside(com[:2], points[support, :2])  # nonzero: q is unbalanced
+            axis = np.array([outside[1], -outside[0], 0.0])  # outside x z: turns the CoM back
             self._tilt += cfg.correction_rate * theta * axis / np.linalg.norm(axis)
         else:
-            _, support, _ = self._support(q, flags)
             standing = np.tile([support[:2].any(), support[2:].any()], 2)  # only legs that carry weight
             bent = np.maximum(q[self._knees + self._hips], 0.0)
             self._straighten += cfg.correction_rate * bent * standing
