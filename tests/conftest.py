@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from physcap.character import Character
-from shared_paths import CMU
+from physcap.records import Clip
+from shared_paths import CMU, load_cmu
 
 
 @pytest.fixture(scope="session")
@@ -21,3 +22,9 @@ def cmu_walk() -> Path:
     if not path.exists():
         pytest.fail(f"real mocap is missing: {path} (the tests need ../shared beside the repo)")
     return path
+
+
+@pytest.fixture(scope="session")
+def cmu_clip(cmu_walk: Path) -> Clip:
+    """The real CMU walk 02_01 as a Clip (38 joints, 343 frames at 120 fps)."""
+    return load_cmu(cmu_walk)

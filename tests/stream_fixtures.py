@@ -1,14 +1,11 @@
-"""Inputs shared by the stream tests: a real CMU clip, its VMC mapping, and a small rig."""
+"""Inputs shared by the stream tests: the CMU clip's VMC mapping, and a small rig."""
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from exporters import bvh
-from physcap.mocap import CMU_METRES_PER_UNIT
 from physcap.records import Clip, Skeleton
 from physcap.stream.vmc import VmcMapping
 
@@ -20,10 +17,6 @@ CMU_BONES = {
         ("UpLeg", "UpperLeg"), ("Leg", "LowerLeg"), ("Foot", "Foot"), ("ToeBase", "Toes"))},
 }
 CMU_TPOSE = {"Hips": tuple(Rotation.from_euler("z", 90, degrees=True).as_quat())}
-
-
-def load_cmu(path: Path) -> Clip:
-    return bvh.loads(path.read_text(), metres_per_unit=CMU_METRES_PER_UNIT)
 
 
 def cmu_mapping(clip: Clip) -> VmcMapping:

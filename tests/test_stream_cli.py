@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from stream_fixtures import load_cmu
+from shared_paths import load_cmu
 
 from physcap.stream.protocol import StreamPose
 from physcap.stream.transport import Streamer

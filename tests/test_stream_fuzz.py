@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from stream_fixtures import CMU_BONES, CMU_TPOSE, load_cmu
+from stream_fixtures import CMU_BONES, CMU_TPOSE
 
-from shared_paths import CMU
+from shared_paths import CMU, load_cmu
 from physcap.errors import FormatError
 from physcap.stream import protocol
 from physcap.stream.protocol import StreamPose

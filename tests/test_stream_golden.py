@@ -10,9 +10,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 from pythonosc.osc_packet import OscPacket
-from stream_fixtures import cmu_mapping, float32_exact, load_cmu, three_joint_skeleton
+from shared_paths import CMU, load_cmu
+from stream_fixtures import cmu_mapping, float32_exact, three_joint_skeleton
 
 from physcap.records import Clip
 from physcap.stream import protocol
@@ -20,7 +20,6 @@ from physcap.stream.protocol import FrameMessage, StreamPose
 from physcap.stream.vmc import VmcEncoder
 
 GOLDEN = Path(__file__).parent / "data" / "stream"
-CMU_BVH = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap" / "cmu" / "02_01.bvh"
 FRAME = 120
 
 
@@ -48,41 +47,36 @@ def datagrams(clip: Clip) -> dict[str, bytes]:
     }
 
 
-@pytest.fixture(scope="module")
-def cmu(cmu_walk: Path) -> Clip:
-    return load_cmu(cmu_walk)
-
-
-def test_encoders_reproduce_the_golden_datagrams(cmu: Clip) -> None:
-    expected = datagrams(cmu)
+def test_encoders_reproduce_the_golden_datagrams(cmu_clip: Clip) -> None:
+    expected = datagrams(cmu_clip)
     assert sorted(p.name for p in GOLDEN.iterdir()) == sorted(expected)
     for name, data in expected.items():
         assert (GOLDEN / name).read_bytes() == data, name
 
 
-def test_golden_frames_decode_to_the_source_values(cmu: Clip) -> None:
+def test_golden_frames_decode_to_the_source_values(cmu_clip: Clip) -> None:
     frame = protocol.decode((GOLDEN / "frame.bin").read_bytes())
     assert isinstance(frame, FrameMessage) and frame.sequence == FRAME
-    assert frame.skeleton_id == protocol.skeleton_id(cmu.skeleton)
-    assert np.array_equal(frame.pose.rotations, float32_exact(cmu.rotations[FRAME]))
-    assert np.array_equal(frame.pose.forces, cmu_pose(cmu).forces)
+    assert frame.skeleton_id == protocol.skeleton_id(cmu_clip.skeleton)
+    assert np.array_equal(frame.pose.rotations, float32_exact(cmu_clip.rotations[FRAME]))
+    assert np.array_equal(frame.pose.forces, cmu_pose(cmu_clip).forces)
     small = protocol.decode((GOLDEN / "frame.json").read_bytes())
     assert isinstance(small, FrameMessage) and np.allclose(small.pose.rotations, small_pose().rotations)
     assert small.pose.contacts.tolist() == [True, True, False, False]
 
 
-def test_golden_vmc_bundles_are_what_python_osc_reads(cmu: Clip) -> None:
+def test_golden_vmc_bundles_are_what_python_osc_reads(cmu_clip: Clip) -> None:
     bundles = [(GOLDEN / f"vmc_bundle_{i}.bin").read_bytes() for i in range(2)]
     messages = [m.message for bundle in bundles for m in OscPacket(bundle).messages]
     assert [m.address for m in messages[:2]] == ["/VMC/Ext/Root/Pos", "/VMC/Ext/Bone/Pos"]
     assert messages[1].params[0] == "Hips" and messages[-1].params == [1.0]
-    assert len(messages) == 1 + len(cmu_mapping(cmu).bones) + 2
+    assert len(messages) == 1 + len(cmu_mapping(cmu_clip).bones) + 2
 
 
 if __name__ == "__main__":
     GOLDEN.mkdir(parents=True, exist_ok=True)
     for stale in GOLDEN.iterdir():
         stale.unlink()
-    for file_name, data in datagrams(load_cmu(CMU_BVH)).items():
+    for file_name, data in datagrams(load_cmu(CMU / "02_01.bvh")).items():
         (GOLDEN / file_name).write_bytes(data)
         sys.stdout.write(f"wrote {GOLDEN / file_name} ({len(data)} bytes)\n")

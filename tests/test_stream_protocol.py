@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import struct
-from pathlib import Path
 
 import numpy as np
 import pytest
-from stream_fixtures import float32_exact, load_cmu, three_joint_skeleton
+from stream_fixtures import float32_exact, three_joint_skeleton
 
 from physcap.character import Character
 from physcap.errors import FormatError
@@ -25,11 +24,6 @@ from physcap.stream.protocol import (
     encode_skeleton_json,
     skeleton_id,
 )
-
-
-@pytest.fixture(scope="module")
-def cmu(cmu_walk: Path) -> Clip:
-    return load_cmu(cmu_walk)
 
 
 def random_pose(rng: np.random.Generator, joints: int, contacts: bool = True,
@@ -72,12 +66,12 @@ def test_binary_frame_round_trip_is_exact(contacts: bool, forces: bool) -> None:
         assert encode_frame(message.pose, message.skeleton_id, message.sequence) == datagram
 
 
-def test_frame_of_a_real_clip_equals_it_to_float32(cmu: Clip) -> None:
-    pose = StreamPose.from_clip(cmu, 100)
-    decoded = decode(encode_frame(pose, skeleton_id(cmu.skeleton), 100)).pose
-    assert decoded.t == cmu.times[100] and decoded.frame_index == 100 and decoded.contacts is None
-    assert np.array_equal(decoded.rotations, float32_exact(cmu.rotations[100]))
-    assert np.abs(decoded.root_position - cmu.root_positions[100]).max() < 1e-6
+def test_frame_of_a_real_clip_equals_it_to_float32(cmu_clip: Clip) -> None:
+    pose = StreamPose.from_clip(cmu_clip, 100)
+    decoded = decode(encode_frame(pose, skeleton_id(cmu_clip.skeleton), 100)).pose
+    assert decoded.t == cmu_clip.times[100] and decoded.frame_index == 100 and decoded.contacts is None
+    assert np.array_equal(decoded.rotations, float32_exact(cmu_clip.rotations[100]))
+    assert np.abs(decoded.root_position - cmu_clip.root_positions[100]).max() < 1e-6
 
 
 def test_too_many_joints_for_one_datagram_is_refused() -> None:
@@ -87,8 +81,8 @@ def test_too_many_joints_for_one_datagram_is_refused() -> None:
 
 
 @pytest.mark.parametrize("encode", [encode_skeleton, encode_skeleton_json])
-def test_skeleton_message_round_trips_exactly_in_parts(encode, cmu: Clip) -> None:
-    for skeleton in (cmu.skeleton, Character().skeleton, three_joint_skeleton()):
+def test_skeleton_message_round_trips_exactly_in_parts(encode, cmu_clip: Clip) -> None:
+    for skeleton in (cmu_clip.skeleton, Character().skeleton, three_joint_skeleton()):
         datagrams = encode(skeleton)
         assert all(len(d) <= MAX_DATAGRAM for d in datagrams)
         message = assemble(datagrams)
@@ -98,21 +92,21 @@ def test_skeleton_message_round_trips_exactly_in_parts(encode, cmu: Clip) -> Non
         assert got.names == skeleton.names and got.parents == skeleton.parents
         assert np.array_equal(got.offsets, skeleton.offsets)
         assert np.array_equal(got.rest_rotations, skeleton.rest_rotations)
-    assert len(encode_skeleton(cmu.skeleton)) == 3  # 38 joints need three binary parts
+    assert len(encode_skeleton(cmu_clip.skeleton)) == 3  # 38 joints need three binary parts
 
 
-def test_parts_out_of_order_repeated_or_interleaved_still_assemble(cmu: Clip) -> None:
-    parts = encode_skeleton(cmu.skeleton)
+def test_parts_out_of_order_repeated_or_interleaved_still_assemble(cmu_clip: Clip) -> None:
+    parts = encode_skeleton(cmu_clip.skeleton)
     other = encode_skeleton(three_joint_skeleton())
     # A late joiner hears part 2 first, a repeat of part 2, then another skeleton, then the rest.
     assembler = SkeletonAssembler()
     seen = [assembler.add(decode(d)) for d in (parts[2], parts[2], *other, parts[0], parts[1])]
     assert [m.skeleton_id if m else None for m in seen] == [
-        None, None, skeleton_id(three_joint_skeleton()), None, skeleton_id(cmu.skeleton)]
+        None, None, skeleton_id(three_joint_skeleton()), None, skeleton_id(cmu_clip.skeleton)]
 
 
-def test_a_corrupted_part_fails_the_checksum(cmu: Clip) -> None:
-    parts = encode_skeleton(cmu.skeleton)
+def test_a_corrupted_part_fails_the_checksum(cmu_clip: Clip) -> None:
+    parts = encode_skeleton(cmu_clip.skeleton)
     broken = bytearray(parts[1])
     broken[100] ^= 0x01
     assembler = SkeletonAssembler()
@@ -135,9 +129,9 @@ def test_json_variant_carries_the_same_frame_to_six_decimals() -> None:
     assert np.array_equal(message.pose.contacts, pose.contacts)
 
 
-def test_json_frame_too_big_for_a_datagram_is_refused(cmu: Clip) -> None:
+def test_json_frame_too_big_for_a_datagram_is_refused(cmu_clip: Clip) -> None:
     with pytest.raises(FormatError, match="use the binary variant"):
-        encode_frame_json(StreamPose.from_clip(cmu, 0, np.zeros((4, 3))), 1, 0)
+        encode_frame_json(StreamPose.from_clip(cmu_clip, 0, np.zeros((4, 3))), 1, 0)
 
 
 def header(version: int = protocol.VERSION, kind: int = protocol.KIND_FRAME) -> bytes:

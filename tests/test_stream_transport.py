@@ -5,22 +5,16 @@ from __future__ import annotations
 
 import logging
 import socket
-from pathlib import Path
 
 import numpy as np
 import pytest
-from stream_fixtures import float32_exact, load_cmu
+from stream_fixtures import float32_exact
 
 from physcap.errors import ConfigError, FormatError
 from physcap.records import Clip
 from physcap.stream import protocol, transport
 from physcap.stream.protocol import FrameMessage, SkeletonMessage, StreamPose
 from physcap.stream.transport import Receiver, Recorder, Streamer, clip_from_poses
-
-
-@pytest.fixture(scope="module")
-def cmu(cmu_walk: Path) -> Clip:
-    return load_cmu(cmu_walk)
 
 
 def free_port() -> int:
@@ -38,18 +32,18 @@ def drain(receiver: Receiver, expected: int) -> list:
     return got
 
 
-def test_loopback_bytes_are_exactly_the_encoded_messages(cmu: Clip) -> None:
+def test_loopback_bytes_are_exactly_the_encoded_messages(cmu_clip: Clip) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
         raw.bind(("127.0.0.1", 0))
         raw.settimeout(2.0)
-        with Streamer(cmu.skeleton, "127.0.0.1", raw.getsockname()[1]) as streamer:
-            poses = [StreamPose.from_clip(cmu, i, np.full((4, 3), float(i))) for i in range(3)]
+        with Streamer(cmu_clip.skeleton, "127.0.0.1", raw.getsockname()[1]) as streamer:
+            poses = [StreamPose.from_clip(cmu_clip, i, np.full((4, 3), float(i))) for i in range(3)]
             for pose in poses:
                 streamer.send_pose(pose)
-        got = [raw.recv(2048) for _ in range(len(protocol.encode_skeleton(cmu.skeleton)) + 3)]
-    sid = protocol.skeleton_id(cmu.skeleton)
+        got = [raw.recv(2048) for _ in range(len(protocol.encode_skeleton(cmu_clip.skeleton)) + 3)]
+    sid = protocol.skeleton_id(cmu_clip.skeleton)
     frames = [protocol.encode_frame(p, sid, i) for i, p in enumerate(poses)]
-    assert got == protocol.encode_skeleton(cmu.skeleton) + frames
+    assert got == protocol.encode_skeleton(cmu_clip.skeleton) + frames
 
 
 class FakeSocket:
@@ -69,9 +63,9 @@ class FakeSocket:
         pass
 
 
-def test_drops_are_counted_by_reason_and_never_raised(cmu: Clip, caplog: pytest.LogCaptureFixture) -> None:
-    streamer = Streamer(cmu.skeleton, skeleton_interval=1e9)
-    parts = len(protocol.encode_skeleton(cmu.skeleton))
+def test_drops_are_counted_by_reason_and_never_raised(cmu_clip: Clip, caplog: pytest.LogCaptureFixture) -> None:
+    streamer = Streamer(cmu_clip.skeleton, skeleton_interval=1e9)
+    parts = len(protocol.encode_skeleton(cmu_clip.skeleton))
     failures: list[BaseException | None] = [None] * parts + [
         BlockingIOError(), ConnectionRefusedError(), None, ConnectionRefusedError(),
         OSError(105, "No buffer"), OSError(113, "No route to host"), None]
@@ -79,24 +73,24 @@ def test_drops_are_counted_by_reason_and_never_raised(cmu: Clip, caplog: pytest.
     streamer._sock = FakeSocket(failures)  # type: ignore[assignment]
     with caplog.at_level(logging.WARNING, logger="physcap.stream.transport"), streamer:
         for i in range(7):
-            streamer.send_pose(StreamPose.from_clip(cmu, i))
+            streamer.send_pose(StreamPose.from_clip(cmu_clip, i))
     stats = streamer.stats
     assert (stats.frames, stats.datagrams, stats.full, stats.refused, stats.failed) == (7, parts + 2, 2, 2, 1)
     assert stats.dropped == 5
     assert len([r for r in caplog.records if "nobody listens" in r.message]) == 1  # no error storm
 
 
-def test_nobody_listening_is_swallowed_and_counted(cmu: Clip) -> None:
-    with Streamer(cmu.skeleton, "127.0.0.1", free_port()) as streamer:
+def test_nobody_listening_is_swallowed_and_counted(cmu_clip: Clip) -> None:
+    with Streamer(cmu_clip.skeleton, "127.0.0.1", free_port()) as streamer:
         for i in range(200):
-            streamer.send_pose(StreamPose.from_clip(cmu, i))
+            streamer.send_pose(StreamPose.from_clip(cmu_clip, i))
     assert streamer.stats.frames == 200 and streamer.stats.refused > 0
-    parts = len(protocol.encode_skeleton(cmu.skeleton))
+    parts = len(protocol.encode_skeleton(cmu_clip.skeleton))
     assert streamer.stats.datagrams + streamer.stats.dropped == 200 + parts
 
 
-def test_stream_records_into_the_clip_that_was_sent(cmu: Clip) -> None:
-    source = Clip(cmu.skeleton, cmu.times[:80], cmu.root_positions[:80], cmu.rotations[:80],
+def test_stream_records_into_the_clip_that_was_sent(cmu_clip: Clip) -> None:
+    source = Clip(cmu_clip.skeleton, cmu_clip.times[:80], cmu_clip.root_positions[:80], cmu_clip.rotations[:80],
                   np.random.default_rng(0).random((80, 4)) < 0.5)
     recorder = Recorder()
     with Receiver(0) as receiver, Streamer(source.skeleton, "127.0.0.1", receiver.address[1]) as streamer:
@@ -115,7 +109,7 @@ def test_stream_records_into_the_clip_that_was_sent(cmu: Clip) -> None:
     assert np.abs(clip.world_positions() - source.world_positions()).max() < 1e-5
 
 
-def test_json_stream_records_too(cmu: Clip) -> None:
+def test_json_stream_records_too(cmu_clip: Clip) -> None:
     from physcap.character import Character
 
     character = Character()
@@ -131,26 +125,26 @@ def test_json_stream_records_too(cmu: Clip) -> None:
     assert clip.n_frames == 5 and np.abs(clip.rotations - source.rotations).max() < 1e-6
 
 
-def test_a_late_joiner_gets_the_repeated_skeleton(cmu: Clip, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_late_joiner_gets_the_repeated_skeleton(cmu_clip: Clip, monkeypatch: pytest.MonkeyPatch) -> None:
     clock = [100.0]
     monkeypatch.setattr(transport.time, "monotonic", lambda: clock[0])
     port = free_port()
-    with Streamer(cmu.skeleton, "127.0.0.1", port) as streamer:
-        streamer.send_pose(StreamPose.from_clip(cmu, 0))  # skeleton + frame, nobody there yet
+    with Streamer(cmu_clip.skeleton, "127.0.0.1", port) as streamer:
+        streamer.send_pose(StreamPose.from_clip(cmu_clip, 0))  # skeleton + frame, nobody there yet
         with Receiver(port) as receiver:
-            streamer.send_pose(StreamPose.from_clip(cmu, 1))  # frame only
+            streamer.send_pose(StreamPose.from_clip(cmu_clip, 1))  # frame only
             clock[0] += 1.0
-            streamer.send_pose(StreamPose.from_clip(cmu, 2))  # the skeleton again, then the frame
+            streamer.send_pose(StreamPose.from_clip(cmu_clip, 2))  # the skeleton again, then the frame
             got = drain(receiver, 3)
     kinds = [type(m).__name__ for m in got]
     assert kinds == ["FrameMessage", "SkeletonMessage", "FrameMessage"]
-    assert isinstance(got[1], SkeletonMessage) and got[1].skeleton.names == cmu.skeleton.names
+    assert isinstance(got[1], SkeletonMessage) and got[1].skeleton.names == cmu_clip.skeleton.names
 
 
-def test_receiver_counts_and_ignores_bad_datagrams(cmu: Clip) -> None:
+def test_receiver_counts_and_ignores_bad_datagrams(cmu_clip: Clip) -> None:
     receiver = Receiver(0)
     with receiver:
-        good = protocol.encode_frame(StreamPose.from_clip(cmu, 0), 1, 0)
+        good = protocol.encode_frame(StreamPose.from_clip(cmu_clip, 0), 1, 0)
         bad = [b"", b"\x00" * 5, good[:-3], good[:4] + b"\x09" + good[5:], b"x" * 1500, b"{]", good + b"!"]
         for datagram in bad:
             assert receiver.handle(datagram, "a") is None
@@ -159,10 +153,10 @@ def test_receiver_counts_and_ignores_bad_datagrams(cmu: Clip) -> None:
     assert (s.datagrams, s.frames, s.malformed, s.wrong_version, s.oversized) == (8, 1, 5, 1, 1)
 
 
-def test_loss_and_reordering_are_counted_per_sender_across_wrap_around(cmu: Clip) -> None:
+def test_loss_and_reordering_are_counted_per_sender_across_wrap_around(cmu_clip: Clip) -> None:
     receiver = Receiver(0)
     receiver.close()
-    pose = StreamPose.from_clip(cmu, 0)
+    pose = StreamPose.from_clip(cmu_clip, 0)
     for source, sequences in (("a", [2**32 - 2, 2**32 - 1, 1, 2, 0, 2]), ("b", [7, 10])):
         for sequence in sequences:
             receiver.handle(protocol.encode_frame(pose, 1, sequence), source)
@@ -170,23 +164,23 @@ def test_loss_and_reordering_are_counted_per_sender_across_wrap_around(cmu: Clip
     assert (receiver.stats.frames, receiver.stats.lost, receiver.stats.late) == (8, 2, 2)
 
 
-def test_recording_needs_a_skeleton_and_drops_repeated_times(cmu: Clip) -> None:
+def test_recording_needs_a_skeleton_and_drops_repeated_times(cmu_clip: Clip) -> None:
     recorder = Recorder()
     with pytest.raises(FormatError, match="no skeleton"):
         recorder.clip()
-    poses = [StreamPose.from_clip(cmu, i) for i in (3, 1, 2, 1)]
-    clip = clip_from_poses(cmu.skeleton, poses)
-    assert np.array_equal(clip.times, cmu.times[1:4]) and clip.contacts is None
+    poses = [StreamPose.from_clip(cmu_clip, i) for i in (3, 1, 2, 1)]
+    clip = clip_from_poses(cmu_clip.skeleton, poses)
+    assert np.array_equal(clip.times, cmu_clip.times[1:4]) and clip.contacts is None
 
 
-def test_bad_options_are_config_errors(cmu: Clip) -> None:
+def test_bad_options_are_config_errors(cmu_clip: Clip) -> None:
     with pytest.raises(ConfigError, match="stream format"):
-        Streamer(cmu.skeleton, fmt="fbx")
+        Streamer(cmu_clip.skeleton, fmt="fbx")
     with pytest.raises(ConfigError, match="port must be"):
-        Streamer(cmu.skeleton, port=70000)
+        Streamer(cmu_clip.skeleton, port=70000)
     with pytest.raises(ConfigError, match="cannot resolve"):
-        Streamer(cmu.skeleton, host="no-such-host.invalid")
+        Streamer(cmu_clip.skeleton, host="no-such-host.invalid")
     with Receiver(0) as first, pytest.raises(ConfigError, match="cannot listen"):
         Receiver(first.address[1])
-    with pytest.raises(FormatError, match="joints"), Streamer(cmu.skeleton) as streamer:
+    with pytest.raises(FormatError, match="joints"), Streamer(cmu_clip.skeleton) as streamer:
         streamer.send_pose(StreamPose(0.0, 0, np.zeros(3), np.tile([0, 0, 0, 1.0], (3, 1))))

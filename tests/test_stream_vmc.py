@@ -4,7 +4,6 @@ mean what they should on a Unity humanoid."""
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +12,7 @@ from pythonosc.osc_message import OscMessage
 from pythonosc.osc_packet import OscPacket
 from pythonosc.osc_server import BlockingOSCUDPServer
 from scipy.spatial.transform import Rotation
-from stream_fixtures import cmu_mapping, load_cmu
+from stream_fixtures import cmu_mapping
 
 from physcap.character import Character
 from physcap.errors import RetargetError
@@ -31,11 +30,6 @@ from physcap.stream.vmc import (
     VmcMapping,
     unity_rotation,
 )
-
-
-@pytest.fixture(scope="module")
-def cmu(cmu_walk: Path) -> Clip:
-    return load_cmu(cmu_walk)
 
 
 @pytest.fixture(scope="module")
@@ -82,10 +76,10 @@ def peer_decode(datagrams: list[bytes]) -> list[OscMessage]:
 
 @pytest.mark.parametrize("which", ["character", "cmu"])
 def test_python_osc_decodes_every_datagram_and_bones_match_the_matrix_reference(
-    which: str, character: Character, character_clip: Clip, cmu: Clip
+    which: str, character: Character, character_clip: Clip, cmu_clip: Clip
 ) -> None:
     clip, mapping = (character_clip, VmcMapping.character(character.skeleton)) if which == "character" else (
-        cmu, cmu_mapping(cmu))
+        cmu_clip, cmu_mapping(cmu_clip))
     encoder = VmcEncoder(mapping)
     for i in range(0, clip.n_frames, 7 if which == "cmu" else 1):
         messages = peer_decode(encoder.encode(StreamPose.from_clip(clip, i), elapsed=i / 30))

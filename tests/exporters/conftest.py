@@ -1,23 +1,16 @@
-"""Clips the exporter tests share: real CMU mocap, the character's own clip, a rig with rest rotations."""
+"""Clips the exporter tests share (with tests/conftest.py's CMU clip): the character's own clip, a rig
+with rest rotations."""
 
 from __future__ import annotations
 
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from exporters import bvh
 from physcap.character import Character
-from physcap.mocap import CMU_METRES_PER_UNIT
 from physcap.records import Clip
-
-
-@pytest.fixture(scope="session")
-def cmu_clip(cmu_walk: Path) -> Clip:
-    return bvh.loads(cmu_walk.read_text(), metres_per_unit=CMU_METRES_PER_UNIT)
 
 
 @pytest.fixture(scope="session")
