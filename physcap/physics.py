@@ -27,10 +27,12 @@ Per input frame, ``PhysicsOptimiser.process`` runs:
 
 Frames that Stage I marks invalid (no person; pose held) are replaced by a prediction at the
 smoothed input velocity, so the body does not stop and then jump (a one-frame velocity
-extrapolates Stage I's jitter: measured 0.16 m errors after three dropped frames).
+extrapolates Stage I's jitter: measured 0.16 m errors after three dropped frames); while no
+foot is flagged, the root's reference is the simulated root's ballistic path instead (the
+smoothed velocity lags: a jump's apex overshot by 43 mm).
 
 A flagged contact point is held (|tangential velocity| <= sigma) only near its kinematic
-position, and slides within that bound towards an anchor, the running mean of its kinematic
+position, and slides within that bound towards an anchor, the median of its recent kinematic
 positions since it was planted; points that only graze the floor are kept out of it but not held.
 
 Measured on the development machine (2 shared cores): the condensed solve costs about 55 us
@@ -75,21 +77,23 @@ class PhysicsConfig:
     contact_height: float = 0.1  # psi, m: a flagged contact point counts only below this height
     # sigma, m/s: sliding allowed to a point in contact (not in the paper). 0.1 held a landed
     # foot where Stage I's noise had put it and bent the leg towards the kinematic one (49_02,
-    # a jump: MPJPE 1.034 of the input's, knees and ankles 10 mm worse); 0.13: 1.022 there,
-    # worst clip 1.034 -> 1.027, skating median 0.197 -> 0.214; 0.15: the same worst, skating 0.243.
-    tangential_speed: float = 0.13
-    # A planted point's horizontal target (its anchor) is the mean of the kinematic point's
-    # positions since the plant began (a running mean, but each frame weighs at least
-    # anchor_rate, so a wrongly flagged moving foot is followed). The point slides towards it
-    # at up to sigma: at anchor_gain * distance, within the sigma bound (the box for the
-    # point's velocity narrows from [-sigma, sigma] at the anchor to the one speed sigma
+    # a jump: MPJPE 1.034 of the input's, knees and ankles 10 mm worse); 0.13: 1.022 there;
+    # with the split residual weights below, 0.15: 49_02 1.006 -> 0.998, skating median
+    # 0.23 -> 0.26 of the input's.
+    tangential_speed: float = 0.15
+    # A planted point's horizontal target (its anchor) is the median of the kinematic point's
+    # positions over the last anchor_frames frames of the plant (so a wrongly flagged moving
+    # foot is followed, and one outlier of Stage I's does not move it). The point slides
+    # towards it at up to sigma: at anchor_gain * distance, within the sigma bound (the box for
+    # the point's velocity narrows from [-sigma, sigma] at the anchor to the one speed sigma
     # towards it when far). Without it, a foot stays wherever it landed, noise included
     # (measured: standing ankles 10 mm worse than the input's). Gain 10 pulled a landed foot
     # back across its landing error too hard against the leg (49_02: MPJPE 1.10 of the
-    # input's, walks 1.02-1.03); 3: 1.06 and 0.99-1.01, e_smooth median 0.595 -> 0.577;
-    # 0 (no anchor): 1.06 on 49_02 but standing 14_37 1.011 -> 1.038.
-    anchor_rate: float = 0.1
-    anchor_gain: float = 3.0  # 1/s
+    # input's, walks 1.02-1.03); 3: 1.06 and 0.99-1.01; 0 (no anchor): standing 14_37 1.038.
+    # A running mean (each frame weighing at least 0.1) instead of the median: 14_37 1.011 ->
+    # 0.997. With sigma 0.15, gain 2 instead of 3: worst MPJPE 1.000 -> 0.997.
+    anchor_frames: int = 10
+    anchor_gain: float = 2.0  # 1/s
     # A flagged point farther than this from its kinematic position is not held: the flag is
     # wrong (a spin on the ball of the foot, a shuffle) and holding it twists the leg apart
     # (measured: 0.8 m ankle errors in a pirouette). Stage I's foot noise is a few cm.
@@ -111,13 +115,20 @@ class PhysicsConfig:
     velocity_smoothing: float = 0.7
     acceleration_weight: float = 1.0  # weight of |qddot - qddot_des|^2
     # Eq. 10's weights (the paper gives none): per unit of |qddot - qddot_des|^2, in
-    # (rad/s^2 per N m)^2. The residual root wrench costs five times a joint torque, so the
-    # root follows the ground reaction forces where it can (measured on the bench against 1e-4
-    # and 1e-2 with the paper's gains in Eq. 7; with the softer force fit below, 1e-3 left the
-    # root short of its tracking, MPJPE up to 1.19 of the input's, and 3e-4 let the residual
-    # carry Stage I's noise, e_smooth 0.64 of the input's; 5e-4: 1.13 and 0.59).
+    # (rad/s^2 per N m)^2. One weight for the whole residual root wrench: 1e-3 left the root
+    # short of its tracking (MPJPE up to 1.19 of the input's), 3e-4 let the residual carry
+    # Stage I's noise (e_smooth 0.64 of the input's), 5e-4: worst MPJPE 1.02, e_smooth 0.576.
+    # Split: Stage I's depth jitter is mostly horizontal (along a camera's axis), which a
+    # dearer horizontal residual leaves to momentum and the feet, while a cheaper vertical one
+    # lets a runner's landing and take-off follow the input instead of being caught and
+    # delayed (16_35: the residual arrested the landing, 2 BW, and the stance lagged 1.5
+    # frames). Measured against 5e-4 for all six (with sigma 0.15, anchor gain 2): horizontal
+    # 7e-4, vertical 3.5e-4, torque 3.5e-4: worst MPJPE 1.000 -> 0.998, e_smooth median
+    # 0.59 -> 0.554; horizontal 1e-3: e_smooth 0.528 but a jump's MPJPE 1.01.
     joint_torque_weight: float = 1e-4
-    root_wrench_weight: float = 5e-4
+    root_horizontal_force_weight: float = 7e-4
+    root_vertical_force_weight: float = 3.5e-4
+    root_torque_weight: float = 3.5e-4
     force_regularisation: float = 1e-4  # ridge on |lambda|^2 in Eq. 7 (spreads load over the points)
     # Eq. 7's rows: the vertical force row has weight 1. Horizontal demands are friction-limited
     # and mostly come from Stage I's depth jitter; weighted fully, the pyramid meets them by
@@ -158,10 +169,10 @@ class PhysicsConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0.0):
                 raise ConfigError(f"physics setting {name} must be a finite non-negative number, got {value}")
-        for name in ("step", "acceleration_weight", "max_root_deviation", "velocity_smoothing"):
+        for name in ("step", "acceleration_weight", "max_root_deviation", "velocity_smoothing", "anchor_frames"):
             if getattr(self, name) <= 0.0:
                 raise ConfigError(f"physics setting {name} must be positive, got {getattr(self, name)}")
-        shares = ("correction_rate", "penetration_recovery", "anchor_rate", "velocity_smoothing")
+        shares = ("correction_rate", "penetration_recovery", "velocity_smoothing")
         if any(getattr(self, name) > 1.0 for name in shares):
             raise ConfigError(f"{', '.join(shares)} must lie in [0, 1]")
 
@@ -279,7 +290,9 @@ class PhysicsOptimiser:
         self._kp[:3], self._kd[:3] = cfg.root_linear_kp, cfg.root_linear_kd
         self._kp[3:6], self._kd[3:6] = cfg.root_angular_kp, cfg.root_angular_kd
         self._tau_weight = np.full(N_Q, cfg.joint_torque_weight / cfg.acceleration_weight)
-        self._tau_weight[:6] = cfg.root_wrench_weight / cfg.acceleration_weight
+        self._tau_weight[:2] = cfg.root_horizontal_force_weight / cfg.acceleration_weight
+        self._tau_weight[2] = cfg.root_vertical_force_weight / cfg.acceleration_weight
+        self._tau_weight[3:6] = cfg.root_torque_weight / cfg.acceleration_weight
         self._root_row_weights = np.array([cfg.grf_horizontal_weight, cfg.grf_horizontal_weight, 1.0,
                                            *(3 * [cfg.grf_torque_weight])])
         self._demand_rate = self.dt / (cfg.force_smoothing_time + self.dt)
@@ -308,6 +321,7 @@ class PhysicsOptimiser:
         self._tilt = np.zeros(3)  # accumulated upright correction, rotation vector (rad)
         self._straighten = np.zeros(4)  # accumulated knee (l, r) and hip (l, r) straightening, rad
         self._anchor = np.zeros((_N_CONTACTS, 2))  # planted points' horizontal targets, m
+        self._recent = np.zeros((self.config.anchor_frames, _N_CONTACTS, 2))  # their last kinematic positions
         self._planted_frames = np.zeros(_N_CONTACTS)  # frames each point has been flagged, 0 if not
         self._demand: FloatArray | None = None  # Eq. 7's low-passed root wrench demand, N and N m
         self.report = PhysicsReport()
@@ -323,6 +337,11 @@ class PhysicsOptimiser:
             # Stage I had no person (its pose is held or guessed): predict at the smoothed velocity,
             # from the uncorrected pose (the correction is applied once, below, not compounded).
             q_kin = self._q_raw_prev + self._qdot_kin_smooth / self.fps
+            if not contacts.contacts.any():
+                # Airborne: the root's reference is the simulated root's ballistic path.
+                dt = 1.0 / self.fps
+                q_kin[:3] = self._q[:3] + dt * self._qdot[:3]
+                q_kin[2] -= 0.5 * GRAVITY * dt * dt
         elif not first:  # unwrap the root yaw and roll so differences never jump by 2 pi
             q_kin[3:6] = self._q_raw_prev[3:6] + _wrap(q_kin[3:6] - self._q_raw_prev[3:6])
         self._q_raw_prev = q_kin
@@ -355,8 +374,12 @@ class PhysicsOptimiser:
         kinematic = np.array([data.oMf[i].translation[:2] for i in self._contact_ids])
         held = flags & (np.linalg.norm(simulated - kinematic, axis=1) < self.config.release_distance)
         self._planted_frames = np.where(held, self._planted_frames + 1.0, 0.0)
-        weight = np.maximum(1.0 / np.maximum(self._planted_frames, 1.0), self.config.anchor_rate)[:, None]
-        self._anchor += weight * (kinematic - self._anchor)
+        frames = self._recent.shape[0]
+        self._recent[self.report.frames % frames] = kinematic
+        for point in np.flatnonzero(held):
+            count = int(min(self._planted_frames[point], frames))
+            rows = (self.report.frames - np.arange(count)) % frames
+            self._anchor[point] = np.median(self._recent[rows, point], axis=0)
         return held
 
     def _fall_back(self, q_kin: FloatArray, qdot_kin: FloatArray, reason: str, t: float) -> tuple:

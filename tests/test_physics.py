@@ -131,6 +131,24 @@ def test_foot_in_contact_slides_at_most_sigma_per_time(character: Character) -> 
     assert np.all(lag < optimiser.config.release_distance)
 
 
+def test_airborne_body_keeps_flying_through_dropped_frames(character: Character) -> None:
+    fps, v0 = 25.0, 1.5
+    q0 = character.neutral_q()
+    q0[2] += 0.3
+    times = np.arange(12) / fps
+    truth = [q0 + np.r_[0.0, 0.0, v0 * t - 0.5 * GRAVITY * t * t, np.zeros(40)] for t in times]
+    optimiser = PhysicsOptimiser(character, fps)
+    airborne = ContactState(0.0, np.zeros(5))
+    dropped = range(7, 10)  # Stage I loses the person near the apex; its last pose is held
+    out = [optimiser.process(KinematicPose(t, truth[6] if f in dropped else q, np.zeros((0, 2)), np.zeros(0),
+                                           valid=f not in dropped), airborne)
+           for f, (t, q) in enumerate(zip(times, truth))]
+    error = [abs(out[f].q[2] - truth[f][2]) for f in dropped]
+    held = abs(truth[6][2] - truth[9][2])
+    assert held > 0.05
+    assert max(error) < 0.2 * held  # the root followed its ballistic path, not the held pose
+
+
 def test_flagged_foot_left_far_behind_by_the_input_is_let_go(character: Character) -> None:
     q0 = character.neutral_q()
     slide = [q0 + np.r_[0.04 * f, np.zeros(42)] for f in range(25)]  # 1 m/s: no foot could be planted
