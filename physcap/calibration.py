@@ -35,6 +35,7 @@ from .camera import (
     Intrinsics,
     estimate_floor,
     floor_under_lowest_foot,
+    floor_with_normal,
     invert_transform,
     level_camera_world,
     world_from_transform,
@@ -49,6 +50,12 @@ FloatArray = NDArray[np.float64]
 
 FLOOR_MODES = ("estimate", "unknown")
 RESTING_HEIGHTS_PER_S = 0.25  # a foot keypoint slower than this in the image counts as resting
+# A plane through the resting feet is kept only within this angle of the body's vertical.
+# Feet resting in one spot (a balance, a stance) pin the plane's tilt badly: on the real
+# pose2sim clip (camera about 2 m up, looking down) it came out rolled 27 degrees with the
+# camera 0.40 m above it, and every Stage I foot 1-20 cm under it.
+MAX_FLOOR_BODY_ANGLE_DEG = 10.0
+MAX_CAMERA_PITCH_DEG = 60.0  # a body's vertical further from the image's is not taken for the camera's pitch
 
 
 def point_tracks(keypoints: Sequence[Keypoints], min_confidence: float = 0.5) -> dict[str, FloatArray]:
@@ -164,29 +171,53 @@ def estimate_scene_floor(character: Character, intrinsics: Intrinsics, keypoints
     """Fit the frames in a provisional level-camera world, then put a floor under the feet.
 
     A foot contact counts as resting where its 2D keypoint is still in the image (the fitted
-    depth is far noisier than the 2D); the fitted contact points of resting feet then go to
-    the robust plane fit.
+    depth is far noisier than the 2D); the fitted contact points of resting feet go to the
+    robust plane fit. That plane is kept when it agrees with the body's vertical (the ankles'
+    midpoint to the shoulders', median over the frames); otherwise the floor is laid square to
+    that vertical, with the camera's roll taken as zero (a body leans sideways far more often
+    than a camera is rolled), under the feet (``floor_with_normal``).
     """
     provisional = level_camera_world()
     fitter = KinematicFitter(character, intrinsics, provisional, fps, config)
     T_camera_world = invert_transform(provisional)
-    feet, resting_rows = [], []
+    feet, axes, resting_rows = [], [], []
     resting = _resting_contacts(keypoints, fps, config.min_confidence if config else FitConfig().min_confidence)
     for k, still in zip(keypoints, resting):
         pose = fitter.process(k)
         if pose.valid:
             feet.append(character.contact_points(pose.q))
+            axes.append(_body_axis(character, pose.q))
             resting_rows.append(still)
     if not feet:
         raise ConfigError("floor: no frame with a person to put a floor under")
     feet_cam = np.array(feet) @ T_camera_world[:3, :3].T + T_camera_world[:3, 3]  # (F, 4, 3)
-    if mode == "estimate":
-        try:
-            return estimate_floor(feet_cam[np.array(resting_rows)])
-        except ConfigError as exc:  # too few or degenerate resting points: assume instead
-            guess = floor_under_lowest_foot(feet_cam.reshape(-1, 3))
-            return replace(guess, method=f"{guess.method} ({exc})")
-    return floor_under_lowest_foot(feet_cam.reshape(-1, 3))
+    if mode != "estimate":
+        return floor_under_lowest_foot(feet_cam.reshape(-1, 3))
+    rows = np.array(resting_rows)
+    axes_cam = np.array(axes) @ T_camera_world[:3, :3].T
+    up = np.median(axes_cam / np.linalg.norm(axes_cam, axis=1, keepdims=True), axis=0)
+    up /= np.linalg.norm(up)
+    try:
+        plane = estimate_floor(feet_cam[rows])
+        off = float(np.degrees(np.arccos(np.clip(plane.normal @ up, -1.0, 1.0))))
+        if off <= MAX_FLOOR_BODY_ANGLE_DEG:
+            return plane
+        reason = f"the resting feet's plane lies {off:.0f} deg off the body's vertical"
+    except ConfigError as exc:  # too few or degenerate resting points
+        reason = str(exc)
+    upright = np.array([0.0, up[1], up[2]])  # no camera roll
+    pitch = float(np.degrees(np.arctan2(-upright[2], -upright[1])))
+    if abs(pitch) > MAX_CAMERA_PITCH_DEG:
+        guess = floor_under_lowest_foot(feet_cam.reshape(-1, 3))
+        return replace(guess, method=f"{guess.method} ({reason}; the body's vertical is {pitch:.0f} deg off the image's)")
+    standing = feet_cam[rows.any(axis=1)] if np.count_nonzero(rows.any(axis=1)) >= 5 else feet_cam
+    return floor_with_normal(upright, standing, f"square to the body's vertical, under the resting feet ({reason})")
+
+
+def _body_axis(character: Character, q: FloatArray) -> FloatArray:
+    """The body's vertical in a pose (world frame): the ankles' midpoint to the shoulders'."""
+    points = dict(zip(character.point_names, character.point_positions(q)))
+    return 0.5 * (points["l_shoulder"] + points["r_shoulder"] - points["l_ankle"] - points["r_ankle"])
 
 
 def _resting_contacts(keypoints: Sequence[Keypoints], fps: float, min_confidence: float) -> NDArray[np.bool_]:

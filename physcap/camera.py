@@ -99,16 +99,19 @@ class Intrinsics:
 def world_from_floor(normal: FloatArray, offset: float) -> FloatArray:
     """``T_world_camera`` for the floor plane ``normal . x + offset = 0`` (camera frame).
 
-    The normal may point either way; it is turned to point from the floor to the camera.
+    The normal may point either way; it is turned to point up, towards the image's top (the
+    camera is upright and tilted less than 90 degrees). The camera may lie below the plane: a
+    subject standing on a box or a stage above it.
     """
     n = np.asarray(normal, dtype=np.float64)
     length = float(np.linalg.norm(n))
     if n.shape != (3,) or not np.isfinite(length) or length < 1e-9 or not np.isfinite(offset):
         raise ConfigError(f"floor plane: expected a non-zero normal (3,) and a finite offset, got {normal}, {offset}")
     n, d = n / length, float(offset) / length
-    if d < 0.0:  # the camera (origin) must be on the side the normal points to
+    facing = float(n @ _UP_LEVEL_CAMERA)
+    if facing < 0.0 or (facing == 0.0 and d < 0.0):  # looking straight down: the camera is above
         n, d = -n, -d
-    if d < 1e-6:
+    if abs(d) < 1e-6:
         raise ConfigError("floor plane passes through the camera centre")
     forward = np.array([0.0, 0.0, 1.0]) - n[2] * n
     if np.linalg.norm(forward) < 1e-6:  # looking straight down: use the image's up direction
@@ -156,7 +159,8 @@ class FloorEstimate:
     def describe(self) -> str:
         """One line for the user: what was found and how confident."""
         tilt = np.degrees(np.arccos(np.clip(self.normal @ _UP_LEVEL_CAMERA, -1.0, 1.0)))
-        return (f"floor ({self.method}): camera {self.offset:.2f} m above it, tilted {tilt:.1f} deg from level; "
+        side = "above" if self.offset >= 0.0 else "below"
+        return (f"floor ({self.method}): camera {abs(self.offset):.2f} m {side} it, tilted {tilt:.1f} deg from level; "
                 f"{self.inlier_fraction:.0%} of {self.n_points} foot points within tolerance, rms {1000 * self.rms:.0f} mm")
 
 
@@ -212,6 +216,24 @@ def _fit_plane(points: FloatArray) -> tuple[FloatArray, float]:
         raise ConfigError("floor estimation: the resting foot points lie along a line, not over an area")
     normal = vt[2]
     return normal, float(-normal @ centre)
+
+
+def floor_with_normal(up: FloatArray, feet: FloatArray, method: str, tolerance: float = 0.03) -> FloorEstimate:
+    """The floor with the up direction ``up`` (camera frame) under feet (F, C, 3, camera frame):
+    at the median over frames of each frame's lowest contact point, so neither a bad detection
+    nor a frame in the air moves it. Its fit counts frames whose lowest point is within ``tolerance``."""
+    n = np.asarray(up, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    feet = np.asarray(feet, dtype=np.float64)
+    lowest = np.min(feet @ n, axis=1)
+    lowest = lowest[np.isfinite(lowest)]
+    if lowest.size == 0:
+        raise ConfigError("floor: no foot points to put the floor under")
+    offset = -float(np.median(lowest))
+    distances = lowest + offset
+    near = np.abs(distances) < tolerance
+    return FloorEstimate(n, offset, float(near.mean()), float(np.sqrt(np.mean(distances[near] ** 2))) if near.any() else 0.0,
+                         int(lowest.size), method, world_from_floor(n, offset))
 
 
 def floor_under_lowest_foot(foot_points: FloatArray, percentile: float = 2.0) -> FloorEstimate:

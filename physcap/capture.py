@@ -13,7 +13,7 @@ import json
 import logging
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,16 +27,17 @@ from .body import DEFAULT_HEIGHT, DEFAULT_MASS
 from .calibration import Calibration, calibrate
 from .camera import Intrinsics, invert_transform
 from .contacts import ContactDetector
-from .detect import MediaPipePose, has_person
+from .detect import MediaPipePose, SameSubject, has_person
 from .errors import ConfigError, FormatError
 from .files import write_atomic
 from .kinematic_fit import KinematicFitter
 from .metrics import foot_skating, jitter, non_penetration
-from .physics import PhysicsOptimiser
+from .physics import PhysicsOptimiser, PhysicsReport
 from .preview import PreviewWriter, SkeletonPainter, plot_contacts_and_forces
 from .geometry import matrix_to_quat
-from .records import CONTACT_NAMES, Clip, Frame, Keypoints
+from .records import CONTACT_NAMES, N_Q, Clip, ContactState, Frame, Keypoints, KinematicPose, PhysicsPose
 from .sources import open_source
+from .support import SupportHeight
 from .timing import StageStats, Timed, produce_in_background
 
 FloatArray = NDArray[np.float64]
@@ -87,10 +88,84 @@ class _Track:
     forces: list[FloatArray] = field(default_factory=list)
     rig_roots: list[FloatArray] = field(default_factory=list)
     rig_rotations: list[FloatArray] = field(default_factory=list)
+    support: list[float] = field(default_factory=list)  # the support height (world z) per frame
+    valid: list[bool] = field(default_factory=list)  # whether Stage I had the subject
     latencies: list[float] = field(default_factory=list)  # frame arrival -> pose out
     latencies_after_detect: list[float] = field(default_factory=list)  # CNN done -> pose out
     no_person: int = 0
     dropped: int = 0
+
+
+class _Physics:
+    """Stage III over a whole run, where the subject can be lost and found again and the
+    support height can move (``physcap.support``).
+
+    Stage III works on a floor at z = 0: it is given each pose relative to the support height
+    and its result is put back. It starts afresh (``PhysicsOptimiser.reset``) at the first
+    frame with a person, when the subject comes back after ``lost_after`` seconds away and when
+    the support moves: its state belongs to a motion that is over. Frames without the subject
+    for longer than that hold the last pose: Stage III's own prediction, at the smoothed
+    velocity, bridges a few dropped frames, but over longer gaps it carries the body off (on
+    the real sports2d clip, 8.7 m in the half second after the subject vanished mid-jump).
+    Before the first person, Stage I's placeholder pose is used.
+
+    A frame where Stage III fell back to Stage I's pose is raised so that no contact point is
+    under the support (Stage I's feet can be anywhere, two metres under it while the support
+    has yet to follow a step down); Stage III's own state is left as its fallback set it.
+    """
+
+    def __init__(self, character, fps: float, lost_after: float = 0.1) -> None:
+        self.character = character
+        self.stage = PhysicsOptimiser(character, fps)
+        self.support = SupportHeight(fps)
+        self.lost_after = lost_after
+        self.report = PhysicsReport()  # over the whole run, across restarts
+        self.restarts = 0
+        self._last_seen = -np.inf
+        self._tracking = False
+        self._last: PhysicsPose | None = None
+
+    def process(self, kinematic: KinematicPose, state: ContactState) -> PhysicsPose:
+        """The final pose for one frame (world frame)."""
+        if kinematic.valid:
+            moved = self.support.update(kinematic.t, self.character.contact_points(kinematic.q)[:, 2], state.contacts)
+            if not self._tracking or moved or kinematic.t - self._last_seen > self.lost_after:
+                self._restart()
+            self._last_seen = kinematic.t
+        elif kinematic.t - self._last_seen > self.lost_after:
+            self._tracking = False
+        if not self._tracking:
+            q = kinematic.q if self._last is None else self._last.q
+            return PhysicsPose(kinematic.t, q, np.zeros(N_Q), np.zeros(len(CONTACT_NAMES), bool),
+                               np.zeros((len(CONTACT_NAMES), 3)), np.zeros(6), "held: no subject")
+        height = self.support.height
+        q = kinematic.q.copy()
+        q[2] -= height
+        pose = self.stage.process(replace(kinematic, q=q), state)
+        q = pose.q.copy()
+        if pose.status.startswith("fallback"):
+            q[2] -= min(float(self.character.contact_points(q)[:, 2].min()), 0.0)
+        q[2] += height
+        self._last = replace(pose, q=q)
+        return self._last
+
+    def _restart(self) -> None:
+        if self._tracking or self.stage.report.frames:
+            self.restarts += 1
+        self._add(self.stage.report)
+        self.stage.reset()
+        self._tracking = True
+
+    def _add(self, part: PhysicsReport) -> None:
+        self.report.frames += part.frames
+        self.report.corrected_frames += part.corrected_frames
+        self.report.fallbacks.update(part.fallbacks)
+
+    def finish(self) -> PhysicsReport:
+        """The whole run's report (call once, after the last frame)."""
+        self._add(self.stage.report)
+        self.stage.reset()
+        return self.report
 
 
 def check_outputs(options: CaptureOptions) -> None:
@@ -177,6 +252,7 @@ class _Inputs:
     def __init__(self, spec: str, options: CaptureOptions, track: _Track) -> None:
         self.detector: MediaPipePose | None = None
         self.source = None
+        self.subject = SameSubject()
         if spec.endswith(KEYPOINT_SUFFIX):
             recording = keypoint_file.load(Path(spec))
             self.fps, self.size, self.frame_count = recording.fps, recording.image_size, recording.n_frames
@@ -202,7 +278,8 @@ class _Inputs:
         )
 
     def __iter__(self) -> Iterator[_Item]:
-        return self._items
+        return ((frame, self.subject.select(keypoints), arrival, detected)
+                for frame, keypoints, arrival, detected in self._items)
 
     def close(self) -> None:
         if self.detector is not None:
@@ -232,9 +309,10 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
         # Stage II's network is tiny: more intra-op threads only add synchronisation stalls
         # (p95 24 ms with 2 threads against 0.35 ms with one, measured here).
         torch.set_num_threads(1)
-        fitter = Timed("fit", KinematicFitter(character, intrinsics, calibration.T_world_camera, inputs.fps).process)
+        kinematic_fitter = KinematicFitter(character, intrinsics, calibration.T_world_camera, inputs.fps)
+        fitter = Timed("fit", kinematic_fitter.process)
         contacts = Timed("contacts", ContactDetector().process)
-        physics_stage = PhysicsOptimiser(character, inputs.fps)
+        physics_stage = _Physics(character, inputs.fps)
         physics = Timed("physics", physics_stage.process)
         retarget = _retargeter(options, inputs.fps)
         output_skeleton = character.skeleton if retarget is None else retarget.target.rig.skeleton
@@ -268,6 +346,8 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
                 track.latencies.append(done - arrival)
                 track.latencies_after_detect.append(done - detected)
             _keep(track, kinematic.q, pose, state.probabilities)
+            track.support.append(physics_stage.support.height)
+            track.valid.append(kinematic.valid)
             if preview is not None:
                 _preview_frame(preview, painter, character, intrinsics, T_camera_world, frame, kinematic.q, pose)
             if on_frame is not None:
@@ -291,7 +371,7 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
         stages = [s for s in (getattr(inputs, "detect", None), fitter, contacts, physics, retarget_stage)
                   if s is not None]
         report = _report(inputs, options, calibration, camera_source, track, stages, stream_stats,
-                         physics_stage, character, wall, setup)
+                         physics_stage.finish(), physics_stage, character, wall, setup)
         if options.report is not None:
             write_atomic(options.report, json.dumps(report, indent=2).encode())
             written.append(options.report)
@@ -376,25 +456,30 @@ def _preview_frame(preview: PreviewWriter, painter: SkeletonPainter, character, 
     preview.write(image, painter, kinematic_px, physics_px, world, pose.contacts)
 
 
-def plausibility(character, qs: FloatArray, contacts: NDArray[np.bool_], fps: float) -> dict[str, float]:
-    """The metrics that need no ground truth, for a pose sequence (F, 43)."""
+def plausibility(character, qs: FloatArray, contacts: NDArray[np.bool_], fps: float,
+                 support: FloatArray | None = None) -> dict[str, float]:
+    """The metrics that need no ground truth, for a pose sequence (F, 43); PNP against the
+    support height per frame (F,) (world z; the floor, z = 0, when None)."""
     feet = np.array([character.contact_points(q) for q in qs])  # (F, 4, 3)
     points = np.array([character.point_positions(q) for q in qs])
+    heights = feet[..., 2] if support is None else feet[..., 2] - np.asarray(support)[:, None]
     return {
-        "pnp": non_penetration(feet[..., 2]),
+        "pnp": non_penetration(heights),
         "foot_skating_m_per_s": foot_skating(feet, contacts, fps),
         "jitter_m": jitter(points),
     }
 
 
 def _report(inputs: _Inputs, options: CaptureOptions, calibration: Calibration, camera_source: str, track: _Track,
-            stages: list[Timed], stream_stats: StageStats, physics_stage: PhysicsOptimiser, character,
-            wall: float, setup: float) -> dict[str, object]:
+            stages: list[Timed], stream_stats: StageStats, physics_report: PhysicsReport, physics_stage: _Physics,
+            character, wall: float, setup: float) -> dict[str, object]:
     n = len(track.times)
     contacts = np.array(track.contacts)
     # Skating is judged where Stage II says a foot is planted, the same frames for both poses
-    # (the physics' own contact set also holds feet that merely graze the floor).
-    planted = np.array(track.probabilities)[:, :4] >= 0.5
+    # (the physics' own contact set also holds feet that merely graze the floor), in frames
+    # with the subject (Stage II's flags mean nothing without one).
+    planted = (np.array(track.probabilities)[:, :4] >= 0.5) & np.array(track.valid)[:, None]
+    support = np.array(track.support)
     k = calibration.intrinsics
     stats = [s.stats for s in stages] + ([stream_stats] if stream_stats.samples else [])
     def spread(seconds: list[float]) -> dict[str, float]:
@@ -404,7 +489,8 @@ def _report(inputs: _Inputs, options: CaptureOptions, calibration: Calibration, 
 
     return {
         "input": {**inputs.description, "frames": n, "fps": inputs.fps, "image_size": list(inputs.size),
-                  "frames_without_person": track.no_person, "frames_dropped_late": track.dropped},
+                  "frames_without_person": track.no_person, "frames_of_another_person": inputs.subject.refused,
+                  "frames_dropped_late": track.dropped},
         "subject": {"height_m": character.dims.height, "mass_kg": character.mass},
         "camera": {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "source": camera_source},
         "floor": {"method": calibration.floor.method, "estimated": calibration.floor.method.startswith("estimated"),
@@ -416,12 +502,13 @@ def _report(inputs: _Inputs, options: CaptureOptions, calibration: Calibration, 
         "setup_s": setup,
         "latency_ms": spread(track.latencies),
         "latency_after_cnn_ms": spread(track.latencies_after_detect),
-        "physics": {"frames": physics_stage.report.frames, "corrected_frames": physics_stage.report.corrected_frames,
-                    "fallback_frames": physics_stage.report.fallback_frames,
-                    "fallbacks": dict(physics_stage.report.fallbacks)},
+        "physics": {"frames": physics_report.frames, "corrected_frames": physics_report.corrected_frames,
+                    "fallback_frames": physics_report.fallback_frames,
+                    "fallbacks": dict(physics_report.fallbacks), "restarts": physics_stage.restarts},
+        "support": {"changes": [{"t": t, "height_m": h} for t, h in physics_stage.support.changes]},
         "plausibility": {
-            "stage1": plausibility(character, np.array(track.q_kin), planted, inputs.fps),
-            "final": plausibility(character, np.array(track.q_phys), planted, inputs.fps),
+            "stage1": plausibility(character, np.array(track.q_kin), planted, inputs.fps, support),
+            "final": plausibility(character, np.array(track.q_phys), planted, inputs.fps, support),
         },
         "contact_share": dict(zip(CONTACT_NAMES, contacts.mean(axis=0).tolist())),
     }

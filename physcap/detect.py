@@ -107,3 +107,44 @@ class MediaPipePose:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class SameSubject:
+    """Keeps the capture on one subject: a detection that jumps from the last accepted one
+    further than a person moves is another person, and is flagged as no person.
+
+    MediaPipe tracks one person; once it loses the subject (hidden, out of frame) it takes
+    whoever it finds next. On the real sports2d clip it switched from the man on the box
+    (hidden behind it as he jumped down) to a woman walking 550 px away, two frames later, and
+    the fit followed her for 41 frames. The allowed jump grows with the time since the last
+    accepted detection: ``slack`` body heights plus ``max_speed`` body heights per second
+    (in the image; a walk seen side-on is about 0.8). After ``forget_after`` seconds of
+    refusals the subject is taken as gone and the next detection is accepted.
+    """
+
+    def __init__(self, max_speed: float = 1.5, slack: float = 0.5, forget_after: float = 2.0,
+                 min_confidence: float = 0.5) -> None:
+        if not (max_speed > 0.0 and slack >= 0.0 and forget_after > 0.0):
+            raise ConfigError("subject tracking: max_speed and forget_after must be positive, slack non-negative")
+        self.max_speed, self.slack, self.forget_after = max_speed, slack, forget_after
+        self.min_confidence = min_confidence
+        self._last: tuple[float, np.ndarray, float] | None = None  # time, centre (px), body height (px)
+        self.refused = 0
+
+    def select(self, keypoints: Keypoints) -> Keypoints:
+        """``keypoints``, or the flagged no-person record when they are another person's."""
+        if not has_person(keypoints):
+            return keypoints
+        seen = keypoints.confidence >= self.min_confidence
+        xy = keypoints.image_xy[seen] if np.count_nonzero(seen) >= 4 else keypoints.image_xy
+        centre = 0.5 * (xy.min(axis=0) + xy.max(axis=0))
+        size = max(float(np.ptp(xy[:, 1])), float(np.ptp(xy[:, 0])), 1.0)
+        if self._last is not None:
+            t, last_centre, last_size = self._last
+            elapsed = keypoints.t - t
+            reach = (self.slack + self.max_speed * elapsed) * last_size
+            if np.linalg.norm(centre - last_centre) > reach and elapsed < self.forget_after:
+                self.refused += 1
+                return no_person(keypoints.t, keypoints.convention, len(keypoints.confidence), keypoints.image_size)
+        self._last = (keypoints.t, centre, size)
+        return keypoints
