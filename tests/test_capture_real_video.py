@@ -1,0 +1,70 @@
+"""The capture on the real videos' hard parts: the floor from a high camera, a second person,
+a step down from the support. Keypoints are detected once per video and replayed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from shared_paths import DATA
+
+from physcap import keypoint_file
+from physcap.calibration import calibrate
+from physcap.camera import Intrinsics
+from physcap.capture import CaptureOptions, capture
+from physcap.detect import MediaPipePose, SameSubject, has_person
+from physcap.sources import open_source
+
+VIDEO = DATA / "video"
+
+
+def recorded(name: str, folder: Path) -> Path:
+    """The video's keypoints, detected as the capture would, as a keypoint file."""
+    path = folder / f"{name}.npz"
+    with open_source(VIDEO / f"{name}.mp4") as frames, MediaPipePose() as detector:
+        keypoint_file.save(keypoint_file.record(frames, detector.process, frames.fps, source=name), path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def sports2d(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return recorded("sports2d_demo", tmp_path_factory.mktemp("sports2d"))
+
+
+@pytest.fixture(scope="module")
+def pose2sim(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return recorded("pose2sim_balancing_cam01", tmp_path_factory.mktemp("pose2sim"))
+
+
+def test_floor_of_a_high_camera_looking_down(pose2sim: Path) -> None:
+    # The lab camera stands about 2 m up and looks down on the force plate; the feet rest in
+    # one spot, so their own plane came out rolled 27 degrees, the camera 0.40 m above it.
+    recording = keypoint_file.load(pose2sim)
+    frames = [k for k in recording if has_person(k)][:30]
+    floor = calibrate(frames, Intrinsics.default(*recording.image_size), recording.fps).floor
+    assert 1.2 <= floor.offset <= 3.0
+    assert abs(floor.normal[0]) < 0.05  # no roll
+    pitch = np.degrees(np.arctan2(-floor.normal[2], -floor.normal[1]))
+    assert 10.0 <= pitch <= 40.0
+    assert "body's vertical" in floor.method
+
+
+def test_the_subject_is_kept_when_another_person_is_found(sports2d: Path) -> None:
+    # The man on the box is hidden as he jumps down (from frame 159); MediaPipe then tracks a
+    # woman walking across the grass (frames 160-200) until he reappears on the grass (202).
+    subject = SameSubject()
+    kept = np.array([has_person(subject.select(k)) for k in keypoint_file.load(sports2d)])
+    assert not kept[160:201].any()
+    assert kept[20:159].all() and kept[205:225].all()
+    assert 40 <= subject.refused <= 50
+
+
+def test_capture_follows_the_step_down_and_stays_above_the_support(sports2d: Path, tmp_path: Path) -> None:
+    result = capture(str(sports2d), CaptureOptions(exports=(tmp_path / "anim.usda",)))
+    report = result.report
+    assert report["input"]["frames_of_another_person"] >= 40
+    (change,) = report["support"]["changes"]
+    assert 6.7 <= change["t"] <= 7.0 and -2.5 <= change["height_m"] <= -1.2  # the grass, below the box top
+    assert report["plausibility"]["final"]["pnp"] >= 0.98
+    assert report["physics"]["restarts"] >= 1
