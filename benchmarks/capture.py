@@ -2,7 +2,9 @@
 
     PYTHONPATH=. python benchmarks/capture.py [VIDEO ...] [--skip-live]
 
-For each video (default: the real videos in ../shared/data/video), in one process:
+For each video (default: the real videos in ../shared/data/video, and a 640x480 version of
+sports2d_demo made here: its left 4:3 part, resized, as a webcam would frame the subject),
+in one process:
 1. the CNN alone (decode + MediaPipe) over every frame: its fps;
 2. the whole pipeline (`physcap.capture.capture`, exporting USD): fps, the ratio to (1)
    (target >= 0.9), resident memory over the clip (target: flat), Stage I vs final PNP and
@@ -77,13 +79,35 @@ def run(video: Path, live: bool) -> None:
         print(f"  {name:<22} {value}")  # noqa: T201
 
 
+def webcam_sized(video: Path, folder: Path, size: tuple[int, int] = (640, 480)) -> Path:
+    """The video's left part at the aspect ratio of ``size``, resized to it (mp4v)."""
+    import cv2
+
+    reader = cv2.VideoCapture(str(video))
+    fps = reader.get(cv2.CAP_PROP_FPS)
+    height = int(reader.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    width = min(int(reader.get(cv2.CAP_PROP_FRAME_WIDTH)), round(height * size[0] / size[1]))
+    out = folder / f"{video.stem}_{size[0]}x{size[1]}.mp4"
+    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+    while True:
+        ok, image = reader.read()
+        if not ok:
+            break
+        writer.write(cv2.resize(image[:, :width], size, interpolation=cv2.INTER_AREA))
+    reader.release()
+    writer.release()
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("videos", nargs="*", type=Path)
     parser.add_argument("--skip-live", action="store_true")
     args = parser.parse_args()
-    for video in args.videos or sorted(VIDEOS.glob("*.mp4")):
-        run(video, not args.skip_live)
+    with tempfile.TemporaryDirectory() as folder:
+        videos = args.videos or [*sorted(VIDEOS.glob("*.mp4")), webcam_sized(VIDEOS / "sports2d_demo.mp4", Path(folder))]
+        for video in videos:
+            run(video, not args.skip_live)
 
 
 if __name__ == "__main__":
