@@ -342,8 +342,8 @@ class PhysicsOptimiser:
                 dt = 1.0 / self.fps
                 q_kin[:3] = self._q[:3] + dt * self._qdot[:3]
                 q_kin[2] -= 0.5 * GRAVITY * dt * dt
-        elif not first:  # unwrap the root yaw and roll so differences never jump by 2 pi
-            q_kin[3:6] = self._q_raw_prev[3:6] + _wrap(q_kin[3:6] - self._q_raw_prev[3:6])
+        elif not first:  # the PD acts on Euler angles: compare like with like
+            q_kin[3:6] = nearest_euler(q_kin[3:6], self._q[3:6])
         self._q_raw_prev = q_kin
         q_kin = self._correct_pose(q_kin, contacts)
         if first:  # the state starts at the first pose; its velocity is known one frame later
@@ -603,10 +603,26 @@ class PhysicsOptimiser:
         q[legs] -= np.minimum(self._straighten, np.maximum(q[legs], 0.0))
         if np.any(self._tilt):
             turned = (Rotation.from_rotvec(self._tilt) * Rotation.from_euler("ZYX", q[3:6])).as_euler("ZYX")
-            q[3:6] = q_kin[3:6] + _wrap(turned - q_kin[3:6])
+            q[3:6] = nearest_euler(turned, q_kin[3:6])
         return q
 
 
 def _wrap(angles: FloatArray) -> FloatArray:
     """Angles mapped to [-pi, pi)."""
     return (angles + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def nearest_euler(angles: FloatArray, reference: FloatArray) -> FloatArray:
+    """The Z-Y-X Euler angles of the same rotation as ``angles`` nearest to ``reference``.
+
+    Every rotation has two Euler triples, (y, p, r) and (y + pi, pi - p, r + pi), each up to
+    turns of 2 pi. Stage I's root angles are unbounded and can sit on the other branch from
+    the simulated root's (measured on a real video: pitch -168 and roll 182 degrees against
+    -13 and 2 for nearly the same orientation), and a PD on their difference spins the body.
+    """
+    best = None
+    for candidate in (angles, angles + np.array([np.pi, np.pi - 2.0 * angles[1], np.pi])):
+        near = reference + _wrap(candidate - reference)
+        if best is None or np.sum((near - reference) ** 2) < np.sum((best - reference) ** 2):
+            best = near
+    return best

@@ -9,7 +9,7 @@ import pytest
 
 from physcap.character import Character
 from physcap.errors import ConfigError
-from physcap.physics import GRAVITY, PhysicsConfig, PhysicsOptimiser, _BoxQP, _offset_outside
+from physcap.physics import GRAVITY, PhysicsConfig, PhysicsOptimiser, _BoxQP, _offset_outside, nearest_euler
 from physcap.records import ContactState, KinematicPose
 
 ALL_CONTACT = ContactState(0.0, np.ones(5))  # four contacts and stationary
@@ -129,6 +129,28 @@ def test_foot_in_contact_slides_at_most_sigma_per_time(character: Character) -> 
     assert out[-1].q[0] > 0.05  # the body still followed (leaning), not held
     lag = np.linalg.norm(feet[-1, :, :2] - character.contact_points(slide[-1])[:, :2], axis=1)
     assert np.all(lag < optimiser.config.release_distance)
+
+
+def test_nearest_euler_is_the_same_rotation_nearest_the_reference() -> None:
+    from scipy.spatial.transform import Rotation
+
+    angles = np.radians([-26.0, -528.0, 542.0])  # Stage I's unbounded angles from a real video
+    reference = np.radians([-204.0, -13.0, 362.0])
+    near = nearest_euler(angles, reference)
+    same = Rotation.from_euler("ZYX", near).inv() * Rotation.from_euler("ZYX", angles)
+    assert same.magnitude() < 1e-9
+    assert np.abs(near - reference).max() < np.radians(30.0)
+
+
+def test_input_on_the_other_euler_branch_is_followed_without_a_spin(character: Character) -> None:
+    q0 = on_floor(character, character.neutral_q())
+    flipped = q0.copy()
+    flipped[3:6] += [np.pi, np.pi - 2.0 * q0[4], np.pi + 2.0 * np.pi]  # the same pose, other angles
+    optimiser = PhysicsOptimiser(character, 25.0)
+    out = run(optimiser, [q0] * 5 + [flipped] * 10, MOVING_CONTACT)
+    moved = max(np.abs(character.point_positions(o.q) - character.point_positions(q0)).max() for o in out)
+    assert moved < 0.01
+    assert all(o.status == "ok" for o in out)
 
 
 def test_airborne_body_keeps_flying_through_dropped_frames(character: Character) -> None:
