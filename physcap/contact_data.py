@@ -108,8 +108,10 @@ def valid_span(points: MocapPoints) -> slice:
 
 def clip_labels(points: MocapPoints) -> NDArray[np.bool_]:
     """(F, 5) labels of a mocap clip at its own rate."""
-    contact = label_contacts(np.stack([points.track(n) for n in LABEL_POINTS], axis=1), points.fps)
-    return np.concatenate((contact, label_stationary(points.track("pelvis"), points.fps)[:, None]), axis=1)
+    feet = np.stack([points.track(n) for n in LABEL_POINTS], axis=1)
+    contact = label_contacts(feet, points.fps)
+    stationary = label_stationary(points.track("pelvis"), feet, contact, points.fps)
+    return np.concatenate((contact, stationary[:, None]), axis=1)
 
 
 def _look_at(eye: FloatArray, target: FloatArray, roll: float) -> FloatArray:

@@ -65,8 +65,14 @@ TOUCHDOWN_SPEED = 0.06  # m/s
 MIN_CONTACT = 0.05  # s
 MIN_GAP = 0.10  # s
 ANCHOR_RISE = 0.01  # m
+STANCE_SPEED = 0.30  # m/s
+SWING_SPEED = 1.0  # m/s
+STANCE_CONTEXT = 0.30  # s
 ROOT_WINDOW = 0.50  # s
 STATIONARY_SPEED = 0.15  # m/s, phi_v
+TRAVEL_SPEED = 0.60  # m/s
+STEP_LENGTH = 0.15  # m
+MIN_STEP = 0.20  # s
 MIN_STATE = 0.50  # s
 
 # The paper's rules as written, kept to measure what the robust rules change.
@@ -138,8 +144,25 @@ def floor_reference(points: FloatArray, fps: float) -> FloatArray:
     return np.concatenate((by_type, by_type))
 
 
-def _grow_anchored(core: BoolArray, low: BoolArray, position: FloatArray, speed: FloatArray) -> BoolArray:
-    """Extend each run of ``core`` (F,) that reaches ``TOUCHDOWN_SPEED`` over neighbouring ``low``
+def stance_stops(speed: FloatArray, low: BoolArray, fps: float) -> BoolArray:
+    """(F, ...) frames where a ``low`` point's speed (F, ...) has a local minimum under
+    ``STANCE_SPEED`` between two swings: over ``SWING_SPEED`` within ``STANCE_CONTEXT`` before
+    and after (a running stance; a slide or a foot shuffling in place has no swing around it)."""
+    n_frames = speed.shape[0]
+    half = max(1, int(round(STANCE_CONTEXT * fps)))
+    padded = np.pad(speed, [(half, half)] + [(0, 0)] * (speed.ndim - 1))  # no swing past the ends
+    windows = sliding_window_view(padded, half + 1, axis=0)  # (F + half, ..., half + 1)
+    before, after = windows[:n_frames].max(axis=-1), windows[half:half + n_frames].max(axis=-1)
+    minimum = np.zeros(speed.shape, dtype=bool)
+    minimum[1:-1] = (speed[1:-1] <= speed[:-2]) & (speed[1:-1] <= speed[2:])
+    return minimum & low & (speed < STANCE_SPEED) & (before > SWING_SPEED) & (after > SWING_SPEED)
+
+
+def _grow_anchored(
+    core: BoolArray, low: BoolArray, position: FloatArray, speed: FloatArray, stops: BoolArray
+) -> BoolArray:
+    """Extend each run of ``core`` (F,) that reaches ``TOUCHDOWN_SPEED`` or holds one of the
+    ``stops`` (F,) of a running stance over neighbouring ``low``
     frames whose horizontal position (``position`` (F, 3)) stays within ``ANCHOR_RADIUS`` of the
     run's end point, and whose height stays within ``ANCHOR_RISE`` above it, while the ``speed``
     (F,) keeps rising away from the run (the foot landing or taking off)."""
@@ -147,7 +170,7 @@ def _grow_anchored(core: BoolArray, low: BoolArray, position: FloatArray, speed:
     edges = np.flatnonzero(np.diff(core.astype(np.int8))) + 1
     bounds = np.concatenate(([0], edges, [core.size]))
     for start, end in zip(bounds[:-1], bounds[1:]):
-        if not core[start] or speed[start:end].min() >= TOUCHDOWN_SPEED:
+        if not core[start] or (speed[start:end].min() >= TOUCHDOWN_SPEED and not stops[start:end].any()):
             continue
         for anchor, step, stop in ((start, -1, -1), (end - 1, 1, core.size)):
             t = anchor + step
@@ -166,19 +189,40 @@ def label_contacts(points: np.ndarray, fps: float) -> np.ndarray:
     points = _check_points(points, fps)
     speed = np.linalg.norm(smoothed_velocity(points, fps, SPEED_WINDOW)[..., :2], axis=-1)
     low = points[..., 2] < floor_reference(points, fps) + HEIGHT_MARGIN
-    core = (speed < CONTACT_SPEED) & low
-    grown = np.stack([_grow_anchored(core[:, j], low[:, j], points[:, j], speed[:, j]) for j in range(4)], axis=1)
+    stops = stance_stops(speed, low, fps)
+    core = ((speed < CONTACT_SPEED) & low) | stops
+    grown = np.stack([_grow_anchored(core[:, j], low[:, j], points[:, j], speed[:, j], stops[:, j]) for j in range(4)],
+                     axis=1)
     return keep_long_runs(grown, int(round(MIN_CONTACT * fps)), int(round(MIN_GAP * fps)))
 
 
-def label_stationary(root: np.ndarray, fps: float) -> np.ndarray:
-    """(F,) stationary flags from the root (pelvis) track (F, 3), world metres, at ``fps``."""
+def label_stationary(root: np.ndarray, points: np.ndarray, contacts: np.ndarray, fps: float) -> np.ndarray:
+    """(F,) stationary flags from the root (pelvis) track (F, 3) and the heel/forefoot points
+    (F, 4, 3) with their contact flags (F, 4), world metres, at ``fps``: no foot steps to a new
+    place and the root is not travelling."""
     root = np.asarray(root, dtype=np.float64)
     if root.ndim != 2 or root.shape[1] != 3 or root.shape[0] < 2:
         raise FormatError(f"root track: expected shape (F >= 2, 3), got {root.shape}")
+    points = _check_points(points, fps)
+    contacts = np.asarray(contacts, dtype=bool)
+    if points.shape[0] != root.shape[0] or contacts.shape != points.shape[:2]:
+        raise FormatError(f"stationary: root {root.shape}, points {points.shape}, contacts {contacts.shape} disagree")
+    n_frames = root.shape[0]
     speed = np.linalg.norm(smoothed_velocity(root, fps, ROOT_WINDOW)[:, :2], axis=-1)
-    min_len = int(round(MIN_STATE * fps))
-    return keep_long_runs(speed < STATIONARY_SPEED, min_len, min_len)
+    moving = speed > TRAVEL_SPEED
+    for side in (slice(0, 2), slice(2, 4)):
+        on_floor = contacts[:, side].any(axis=1)
+        anchor = points[:, side, :2].mean(axis=1)
+        edges = np.flatnonzero(np.diff(on_floor.astype(np.int8))) + 1
+        bounds = np.concatenate(([0], edges, [n_frames]))
+        for start, end in zip(bounds[:-1], bounds[1:]):
+            if on_floor[start]:
+                continue
+            if start == 0 or end == n_frames:  # lift-off or landing unseen: judged by the root
+                moving[start:end] |= speed[start:end] >= STATIONARY_SPEED
+            elif np.linalg.norm(anchor[end] - anchor[start - 1]) > STEP_LENGTH:
+                moving[start:end] = True
+    return keep_long_runs(~moving, int(round(MIN_STATE * fps)), int(round(MIN_STEP * fps)))
 
 
 def paper_contact_labels(points: FloatArray, fps: float) -> BoolArray:
