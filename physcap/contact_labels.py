@@ -31,17 +31,31 @@ So the rules here are:
   10-27 cm/s, all still "low" and inside the radius), and without it those frames of a
   rising heel were labelled in contact; a landing comes down onto the stop, so it is
   unaffected;
+- a runner's stance is shorter than the speed fit (0.1-0.15 s) and the CMU toe joint rolls
+  at 8-25 cm/s through it (09_01, 3.6 m/s), so most running stances never reached the 8 cm/s
+  core and the held-out runs had almost no contacts: a low point whose fitted speed has a
+  local minimum under ``STANCE_SPEED`` = 0.3 m/s with a swing over ``SWING_SPEED`` = 1 m/s
+  within ``STANCE_CONTEXT`` = 0.3 s before and after (a stop between two swings) is a
+  contact too, grown as above. A slide or a foot shuffling in place has no swing around it;
+  on all 191 clips this raised the runs' heel contact share from 0.14-0.17 to 0.21-0.24 and
+  forefoot from 0.26-0.28 to 0.31-0.34, and moved the other categories' shares by < 0.01;
 - contacts shorter than ``MIN_CONTACT`` = 0.05 s are dropped and gaps shorter than
   ``MIN_GAP`` = 0.1 s are filled: a real step lifts a foot for 0.3 s or more;
 - stationary (paper: the pose is not part of a locomotion phase, so Stage III may correct its
-  balance) when the root's *horizontal* speed, fitted over ``ROOT_WINDOW`` = 0.5 s, is under
-  ``STATIONARY_SPEED`` = phi_v = 0.15 m/s, with states lasting less than ``MIN_STATE`` =
-  0.5 s absorbed into their neighbours. Vertical root motion (squats, bending, jumping in
-  place) is not locomotion. Measured on all 191 clips: the walking clips' horizontal root
-  speed is above 0.37 m/s 95 % of the time; with the earlier rule (3D speed over 0.25 s,
-  0.25 s minimum state) the non-locomotion clips switched state 27.6 times a minute
-  (jumping jacks, punches, squats flipped with every bounce) and the walks and runs 1.9; with
-  this rule 18.6 and 1.1 (phi_v = 0.2 or 0.25 m/s gave 20.1-20.4 and 1.5-2.7).
+  balance) unless a foot steps to a new place: a foot's swing (between two contacts of that
+  foot) whose landing is more than ``STEP_LENGTH`` = 15 cm from its lift-off is
+  locomotion, as is a root whose horizontal speed over ``ROOT_WINDOW`` = 0.5 s exceeds
+  ``TRAVEL_SPEED`` = 0.6 m/s; where a swing's lift-off or landing is outside the clip (or no
+  foot touches the floor) the root decides as before, slower than ``STATIONARY_SPEED`` =
+  phi_v = 0.15 m/s. Stationary spells shorter than ``MIN_STATE`` = 0.5 s are absorbed into
+  locomotion, locomotion spells shorter than ``MIN_STEP`` = 0.2 s into stationary. The
+  earlier rule (root horizontal speed under phi_v alone) cut through bending over (the
+  pelvis moves back 0.1-0.2 m at up to 0.4 m/s: 02_06 switched 21 times in 19 s) and
+  hopping in place (49_02-03: the root's speed is 0-0.6 m/s, median 0.13-0.17, right at
+  phi_v); on the held-out subjects the network's stationary F1 was 0.68-0.78 with it and
+  0.89-0.92 with this rule. A step in place (the foot lands within 15 cm) and a leg
+  gesture that returns are not locomotion; the walking and running clips now also show
+  their starts and stops (127_17 "run stop run").
 """
 
 from __future__ import annotations
