@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from torch import nn
 
 from .contact_data import INPUT_POINTS, MIRROR, View, load_views
-from .contacts import MAX_STEP, N_FEATURES, WINDOW, ContactNet, causal_windows, predict_sequence, window_features
+from .contacts import N_FEATURES, WINDOW, ContactNet, causal_windows, predict_sequence, window_features
 from .errors import ConfigError
 from .files import write_atomic
 from .records import STATE_NAMES
@@ -79,7 +79,7 @@ class _Samples:
         self.labels = np.concatenate([v.labels for v in views]).astype(np.float32)
         self.width = np.concatenate([np.full(len(v.times), v.image_size[0], dtype=np.float64) for v in views])
         offsets = np.cumsum([0] + [len(v.times) for v in views[:-1]])
-        self.windows = np.concatenate([causal_windows(v.times) + o for v, o in zip(views, offsets)])
+        self.windows = np.concatenate([causal_windows(len(v.times)) + o for v, o in zip(views, offsets)])
 
     def batch(self, index: NDArray[np.intp], mirror: BoolArray) -> tuple[torch.Tensor, torch.Tensor]:
         """Features and labels of the frames ``index``; ``mirror`` flips those views left-right."""
@@ -162,7 +162,7 @@ def save_weights(path: Path, model: ContactNet, baseline: Baseline, info: dict[s
     torch.save(
         {
             "state_dict": model.state_dict(), "hidden": model.hidden, "n_features": N_FEATURES,
-            "window": WINDOW, "max_step": MAX_STEP, "baseline": asdict(baseline), "held_out": info["held_out"],
+            "window": WINDOW, "baseline": asdict(baseline), "held_out": info["held_out"],
             "config": info["config"],
         },
         buffer,

@@ -1,14 +1,13 @@
 """Stage II: foot-contact and motion-state detection from 2D keypoints (paper Sec. 4.2).
 
-A small causal temporal convolutional network reads the 18 body landmarks of a window of
-``WINDOW`` = 7 past frames (every frame at 25-30 fps, every 2nd at 60: about 0.2 s) and
-gives five probabilities in ``STATE_NAMES`` order (heel and forefoot contact of each foot,
-stationary). Per frame it sees, in units of the person's torso length
+A small causal temporal convolutional network reads the 18 body landmarks of the last
+``WINDOW`` = 7 frames and gives five probabilities in ``STATE_NAMES`` order (heel and forefoot
+contact of each foot, stationary). Per frame it sees, in units of the person's torso length
 in the image (so the camera's distance and focal length drop out):
 
 - the pose relative to the current hip centre;
 - each foot keypoint's track over the window relative to its current position, its velocity
-  from the window's previous frame (per 30 fps frame), and its height above the lowest foot keypoint
+  from the previous frame (per 30 fps frame), and its height above the lowest foot keypoint
   of that frame (measured in a prototype: the feet's own motion carries far more than the
   normalised pose);
 - each foot's heel -> toe tip and ankle -> heel vectors (the foot's pitch: a heel lifting
@@ -40,11 +39,6 @@ from .records import STATE_NAMES, ContactState, Keypoints
 FloatArray = NDArray[np.float64]
 
 WINDOW = 7
-# The window's step in frames grows with the frame rate (1 at 25-30 fps, 2 at 60, up to 4), so
-# that it spans about 0.2 s at any rate: at 60 fps seven consecutive frames (0.1 s) saw too
-# little of a step (held-out walking heels 0.77 / 0.80 at 60 fps vs 0.87 / 0.92 at 30).
-MAX_STEP = 4
-BUFFER = MAX_STEP * (WINDOW - 1) + 1  # frames the live stage keeps
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "assets" / "contacts" / "contacts.pt"
 FOOT_POINTS = tuple(i for i, p in enumerate(INPUT_POINTS) if p[2:] in ("ankle", "heel", "toe_tip"))
 _SHOULDERS = [INPUT_POINTS.index(p) for p in ("l_shoulder", "r_shoulder")]
@@ -86,20 +80,9 @@ def window_features(image_xy: FloatArray, confidence: FloatArray, times: FloatAr
     return np.ascontiguousarray(features.transpose(0, 2, 1), dtype=np.float32)
 
 
-def window_steps(times: FloatArray) -> NDArray[np.intp]:
-    """(F,) the window step of each frame: its own frame interval in 30 fps frames, rounded,
-    1 to ``MAX_STEP`` (1 for the first frame); causal, so live and batch agree."""
-    interval = np.diff(np.asarray(times, dtype=np.float64), prepend=np.nan)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        step = np.rint(TIME_UNIT / interval)
-    return np.clip(np.nan_to_num(step, nan=1.0, posinf=MAX_STEP), 1, MAX_STEP).astype(np.intp)
-
-
-def causal_windows(times: FloatArray) -> NDArray[np.intp]:
-    """(F, WINDOW) frame indices of each frame's window (every ``window_steps`` frame back);
-    the first frames repeat frame 0."""
-    offsets = window_steps(times)[:, None] * np.arange(1 - WINDOW, 1)
-    return np.maximum(np.arange(len(times))[:, None] + offsets, 0)
+def causal_windows(n_frames: int) -> NDArray[np.intp]:
+    """(F, WINDOW) frame indices of each frame's window; the first frames repeat frame 0."""
+    return np.maximum(np.arange(n_frames)[:, None] + np.arange(1 - WINDOW, 1), 0)
 
 
 class ContactNet(nn.Module):
@@ -128,10 +111,8 @@ def load_model(path: Path = DEFAULT_WEIGHTS) -> ContactNet:
         raise ConfigError(f"contact weights not found: {path}") from None
     except (RuntimeError, OSError, EOFError, pickle.UnpicklingError) as exc:
         raise FormatError(f"{path}: not a contact-network weight file ({exc})") from exc
-    if (not isinstance(saved, dict) or saved.get("n_features") != N_FEATURES or "state_dict" not in saved
-            or saved.get("max_step") != MAX_STEP):
-        raise FormatError(f"{path}: weights for another network layout (expected {N_FEATURES} features, "
-                          f"window steps up to {MAX_STEP})")
+    if not isinstance(saved, dict) or saved.get("n_features") != N_FEATURES or "state_dict" not in saved:
+        raise FormatError(f"{path}: weights for another network layout (expected {N_FEATURES} features)")
     model = ContactNet(int(saved["hidden"]))
     model.load_state_dict(saved["state_dict"])
     return model.eval()
@@ -140,7 +121,7 @@ def load_model(path: Path = DEFAULT_WEIGHTS) -> ContactNet:
 def predict_sequence(model: ContactNet, image_xy: FloatArray, confidence: FloatArray, times: FloatArray) -> FloatArray:
     """Probabilities (F, 5) for a whole sequence of pixels (F, 18, 2), confidences (F, 18),
     times (F,), each frame from itself and its past only (as live)."""
-    windows = causal_windows(times)
+    windows = causal_windows(len(times))
     features = window_features(image_xy[windows], confidence[windows], times[windows])
     with torch.inference_mode():
         return torch.sigmoid(model(torch.from_numpy(features))).numpy().astype(np.float64)
@@ -158,9 +139,9 @@ class ContactDetector:
 
     def reset(self) -> None:
         """Forget the buffered frames (a new shot or a new person)."""
-        self._xy = np.zeros((BUFFER, len(INPUT_POINTS), 2))
-        self._confidence = np.zeros((BUFFER, len(INPUT_POINTS)))
-        self._times = np.zeros(BUFFER)
+        self._xy = np.zeros((1, WINDOW, len(INPUT_POINTS), 2))
+        self._confidence = np.zeros((1, WINDOW, len(INPUT_POINTS)))
+        self._times = np.zeros((1, WINDOW))
         self._count = 0
 
     def _input_index(self, convention: str, n_keypoints: int) -> NDArray[np.intp]:
@@ -179,24 +160,21 @@ class ContactDetector:
     def process(self, keypoints: Keypoints) -> ContactState:
         """Contact and stationary probabilities of the newest frame."""
         index = self._input_index(keypoints.convention, keypoints.image_xy.shape[0])
-        if self._count and keypoints.t <= self._times[-1]:
-            raise FormatError(f"keypoints at t={keypoints.t} do not follow t={self._times[-1]}")
-        if self._count == 0:  # the first frame fills the whole buffer, as in training
-            self._xy[:] = keypoints.image_xy[index]
-            self._confidence[:] = keypoints.confidence[index]
-            self._times[:] = keypoints.t
-            step = 1
+        if self._count and keypoints.t <= self._times[0, -1]:
+            raise FormatError(f"keypoints at t={keypoints.t} do not follow t={self._times[0, -1]}")
+        if self._count == 0:  # the first frame fills the whole window, as in training
+            self._xy[0] = keypoints.image_xy[index]
+            self._confidence[0] = keypoints.confidence[index]
+            self._times[0] = keypoints.t
         else:
-            self._xy[:-1] = self._xy[1:]
-            self._confidence[:-1] = self._confidence[1:]
-            self._times[:-1] = self._times[1:]
-            self._xy[-1] = keypoints.image_xy[index]
-            self._confidence[-1] = keypoints.confidence[index]
-            self._times[-1] = keypoints.t
-            step = int(window_steps(self._times[-2:])[-1])
+            self._xy[0, :-1] = self._xy[0, 1:]
+            self._confidence[0, :-1] = self._confidence[0, 1:]
+            self._times[0, :-1] = self._times[0, 1:]
+            self._xy[0, -1] = keypoints.image_xy[index]
+            self._confidence[0, -1] = keypoints.confidence[index]
+            self._times[0, -1] = keypoints.t
         self._count += 1
-        frames = BUFFER - 1 + step * np.arange(1 - WINDOW, 1)
-        features = window_features(self._xy[None, frames], self._confidence[None, frames], self._times[None, frames])
+        features = torch.from_numpy(window_features(self._xy, self._confidence, self._times))
         with torch.inference_mode():
-            probabilities = torch.sigmoid(self.model(torch.from_numpy(features)))[0].numpy()
+            probabilities = torch.sigmoid(self.model(features))[0].numpy()
         return ContactState(keypoints.t, probabilities.astype(np.float64), self.threshold)

@@ -15,7 +15,7 @@ from shared_paths import CMU
 
 from physcap import contact_training as ct
 from physcap.contact_data import load_views
-from physcap.contacts import DEFAULT_WEIGHTS, WINDOW, ContactDetector, causal_windows, load_model, predict_sequence
+from physcap.contacts import DEFAULT_WEIGHTS, ContactDetector, load_model, predict_sequence
 from physcap.errors import ConfigError, FormatError
 from physcap.records import Keypoints
 
@@ -41,17 +41,7 @@ def test_shipped_weights_are_small_and_load_without_code() -> None:
     assert isinstance(load_model(), torch.nn.Module)
 
 
-@pytest.mark.parametrize(("fps", "step"), [(25.0, 1), (30.0, 1), (60.0, 2), (120.0, 4), (240.0, 4)])
-def test_window_spans_about_0_2_s_at_any_rate(fps: float, step: int) -> None:
-    times = 0.7 + np.arange(30) / fps
-    windows = causal_windows(times)
-    np.testing.assert_array_equal(windows[-1], 29 - step * np.arange(WINDOW - 1, -1, -1))
-    np.testing.assert_array_equal(windows[0], np.zeros(WINDOW))  # the first frame repeats
-    assert np.all(windows[:, 1:] >= windows[:, :-1]) and np.all(windows[:, -1] == np.arange(30))
-
-
 def test_live_stage_matches_the_batch_function_and_resets(walk_view) -> None:
-    assert np.median(np.diff(walk_view.times)) < 1 / 50  # a 60 fps view: the strided window
     detector = ContactDetector()
     frames = walk_view.keypoints()
     live = np.array([detector.process(k).probabilities for k in frames])
