@@ -31,17 +31,31 @@ So the rules here are:
   10-27 cm/s, all still "low" and inside the radius), and without it those frames of a
   rising heel were labelled in contact; a landing comes down onto the stop, so it is
   unaffected;
+- a runner's stance is shorter than the speed fit (0.1-0.15 s) and the CMU toe joint rolls
+  at 8-25 cm/s through it (09_01, 3.6 m/s), so most running stances never reached the 8 cm/s
+  core and the held-out runs had almost no contacts: a low point whose fitted speed has a
+  local minimum under ``STANCE_SPEED`` = 0.3 m/s with a swing over ``SWING_SPEED`` = 1 m/s
+  within ``STANCE_CONTEXT`` = 0.3 s before and after (a stop between two swings) is a
+  contact too, grown as above. A slide or a foot shuffling in place has no swing around it;
+  on all 191 clips this raised the runs' heel contact share from 0.14-0.17 to 0.21-0.24 and
+  forefoot from 0.26-0.28 to 0.31-0.34, and moved the other categories' shares by < 0.01;
 - contacts shorter than ``MIN_CONTACT`` = 0.05 s are dropped and gaps shorter than
   ``MIN_GAP`` = 0.1 s are filled: a real step lifts a foot for 0.3 s or more;
 - stationary (paper: the pose is not part of a locomotion phase, so Stage III may correct its
-  balance) when the root's *horizontal* speed, fitted over ``ROOT_WINDOW`` = 0.5 s, is under
-  ``STATIONARY_SPEED`` = phi_v = 0.15 m/s, with states lasting less than ``MIN_STATE`` =
-  0.5 s absorbed into their neighbours. Vertical root motion (squats, bending, jumping in
-  place) is not locomotion. Measured on all 191 clips: the walking clips' horizontal root
-  speed is above 0.37 m/s 95 % of the time; with the earlier rule (3D speed over 0.25 s,
-  0.25 s minimum state) the non-locomotion clips switched state 27.6 times a minute
-  (jumping jacks, punches, squats flipped with every bounce) and the walks and runs 1.9; with
-  this rule 18.6 and 1.1 (phi_v = 0.2 or 0.25 m/s gave 20.1-20.4 and 1.5-2.7).
+  balance) unless a foot steps to a new place: a foot's swing (between two contacts of that
+  foot) whose landing is more than ``STEP_LENGTH`` = 15 cm from its lift-off is
+  locomotion, as is a root whose horizontal speed over ``ROOT_WINDOW`` = 0.5 s exceeds
+  ``TRAVEL_SPEED`` = 0.6 m/s; where a swing's lift-off or landing is outside the clip (or no
+  foot touches the floor) the root decides as before, slower than ``STATIONARY_SPEED`` =
+  phi_v = 0.15 m/s. Stationary spells shorter than ``MIN_STATE`` = 0.5 s are absorbed into
+  locomotion, locomotion spells shorter than ``MIN_STEP`` = 0.2 s into stationary. The
+  earlier rule (root horizontal speed under phi_v alone) cut through bending over (the
+  pelvis moves back 0.1-0.2 m at up to 0.4 m/s: 02_06 switched 21 times in 19 s) and
+  hopping in place (49_02-03: the root's speed is 0-0.6 m/s, median 0.13-0.17, right at
+  phi_v); on the held-out subjects the network's stationary F1 was 0.68-0.78 with it and
+  0.89-0.92 with this rule. A step in place (the foot lands within 15 cm) and a leg
+  gesture that returns are not locomotion; the walking and running clips now also show
+  their starts and stops (127_17 "run stop run").
 """
 
 from __future__ import annotations
@@ -65,8 +79,14 @@ TOUCHDOWN_SPEED = 0.06  # m/s
 MIN_CONTACT = 0.05  # s
 MIN_GAP = 0.10  # s
 ANCHOR_RISE = 0.01  # m
+STANCE_SPEED = 0.30  # m/s
+SWING_SPEED = 1.0  # m/s
+STANCE_CONTEXT = 0.30  # s
 ROOT_WINDOW = 0.50  # s
 STATIONARY_SPEED = 0.15  # m/s, phi_v
+TRAVEL_SPEED = 0.60  # m/s
+STEP_LENGTH = 0.15  # m
+MIN_STEP = 0.20  # s
 MIN_STATE = 0.50  # s
 
 # The paper's rules as written, kept to measure what the robust rules change.
@@ -138,8 +158,25 @@ def floor_reference(points: FloatArray, fps: float) -> FloatArray:
     return np.concatenate((by_type, by_type))
 
 
-def _grow_anchored(core: BoolArray, low: BoolArray, position: FloatArray, speed: FloatArray) -> BoolArray:
-    """Extend each run of ``core`` (F,) that reaches ``TOUCHDOWN_SPEED`` over neighbouring ``low``
+def stance_stops(speed: FloatArray, low: BoolArray, fps: float) -> BoolArray:
+    """(F, ...) frames where a ``low`` point's speed (F, ...) has a local minimum under
+    ``STANCE_SPEED`` between two swings: over ``SWING_SPEED`` within ``STANCE_CONTEXT`` before
+    and after (a running stance; a slide or a foot shuffling in place has no swing around it)."""
+    n_frames = speed.shape[0]
+    half = max(1, int(round(STANCE_CONTEXT * fps)))
+    padded = np.pad(speed, [(half, half)] + [(0, 0)] * (speed.ndim - 1))  # no swing past the ends
+    windows = sliding_window_view(padded, half + 1, axis=0)  # (F + half, ..., half + 1)
+    before, after = windows[:n_frames].max(axis=-1), windows[half:half + n_frames].max(axis=-1)
+    minimum = np.zeros(speed.shape, dtype=bool)
+    minimum[1:-1] = (speed[1:-1] <= speed[:-2]) & (speed[1:-1] <= speed[2:])
+    return minimum & low & (speed < STANCE_SPEED) & (before > SWING_SPEED) & (after > SWING_SPEED)
+
+
+def _grow_anchored(
+    core: BoolArray, low: BoolArray, position: FloatArray, speed: FloatArray, stops: BoolArray
+) -> BoolArray:
+    """Extend each run of ``core`` (F,) that reaches ``TOUCHDOWN_SPEED`` or holds one of the
+    ``stops`` (F,) of a running stance over neighbouring ``low``
     frames whose horizontal position (``position`` (F, 3)) stays within ``ANCHOR_RADIUS`` of the
     run's end point, and whose height stays within ``ANCHOR_RISE`` above it, while the ``speed``
     (F,) keeps rising away from the run (the foot landing or taking off)."""
@@ -147,7 +184,7 @@ def _grow_anchored(core: BoolArray, low: BoolArray, position: FloatArray, speed:
     edges = np.flatnonzero(np.diff(core.astype(np.int8))) + 1
     bounds = np.concatenate(([0], edges, [core.size]))
     for start, end in zip(bounds[:-1], bounds[1:]):
-        if not core[start] or speed[start:end].min() >= TOUCHDOWN_SPEED:
+        if not core[start] or (speed[start:end].min() >= TOUCHDOWN_SPEED and not stops[start:end].any()):
             continue
         for anchor, step, stop in ((start, -1, -1), (end - 1, 1, core.size)):
             t = anchor + step
@@ -166,19 +203,40 @@ def label_contacts(points: np.ndarray, fps: float) -> np.ndarray:
     points = _check_points(points, fps)
     speed = np.linalg.norm(smoothed_velocity(points, fps, SPEED_WINDOW)[..., :2], axis=-1)
     low = points[..., 2] < floor_reference(points, fps) + HEIGHT_MARGIN
-    core = (speed < CONTACT_SPEED) & low
-    grown = np.stack([_grow_anchored(core[:, j], low[:, j], points[:, j], speed[:, j]) for j in range(4)], axis=1)
+    stops = stance_stops(speed, low, fps)
+    core = ((speed < CONTACT_SPEED) & low) | stops
+    grown = np.stack([_grow_anchored(core[:, j], low[:, j], points[:, j], speed[:, j], stops[:, j]) for j in range(4)],
+                     axis=1)
     return keep_long_runs(grown, int(round(MIN_CONTACT * fps)), int(round(MIN_GAP * fps)))
 
 
-def label_stationary(root: np.ndarray, fps: float) -> np.ndarray:
-    """(F,) stationary flags from the root (pelvis) track (F, 3), world metres, at ``fps``."""
+def label_stationary(root: np.ndarray, points: np.ndarray, contacts: np.ndarray, fps: float) -> np.ndarray:
+    """(F,) stationary flags from the root (pelvis) track (F, 3) and the heel/forefoot points
+    (F, 4, 3) with their contact flags (F, 4), world metres, at ``fps``: no foot steps to a new
+    place and the root is not travelling."""
     root = np.asarray(root, dtype=np.float64)
     if root.ndim != 2 or root.shape[1] != 3 or root.shape[0] < 2:
         raise FormatError(f"root track: expected shape (F >= 2, 3), got {root.shape}")
+    points = _check_points(points, fps)
+    contacts = np.asarray(contacts, dtype=bool)
+    if points.shape[0] != root.shape[0] or contacts.shape != points.shape[:2]:
+        raise FormatError(f"stationary: root {root.shape}, points {points.shape}, contacts {contacts.shape} disagree")
+    n_frames = root.shape[0]
     speed = np.linalg.norm(smoothed_velocity(root, fps, ROOT_WINDOW)[:, :2], axis=-1)
-    min_len = int(round(MIN_STATE * fps))
-    return keep_long_runs(speed < STATIONARY_SPEED, min_len, min_len)
+    moving = speed > TRAVEL_SPEED
+    for side in (slice(0, 2), slice(2, 4)):
+        on_floor = contacts[:, side].any(axis=1)
+        anchor = points[:, side, :2].mean(axis=1)
+        edges = np.flatnonzero(np.diff(on_floor.astype(np.int8))) + 1
+        bounds = np.concatenate(([0], edges, [n_frames]))
+        for start, end in zip(bounds[:-1], bounds[1:]):
+            if on_floor[start]:
+                continue
+            if start == 0 or end == n_frames:  # lift-off or landing unseen: judged by the root
+                moving[start:end] |= speed[start:end] >= STATIONARY_SPEED
+            elif np.linalg.norm(anchor[end] - anchor[start - 1]) > STEP_LENGTH:
+                moving[start:end] = True
+    return keep_long_runs(~moving, int(round(MIN_STATE * fps)), int(round(MIN_STEP * fps)))
 
 
 def paper_contact_labels(points: FloatArray, fps: float) -> BoolArray:
