@@ -63,6 +63,12 @@ class FitConfig:
     tolerance: float = 1e-3  # stop once an iteration lowers the cost by less than this share
     cold_iterations: int = 60  # the first frame, and after a gap
     reinit_after: float = 0.5  # seconds without a person before a cold restart
+    # E_anchor's depth is tracked (``DepthTracker``): the root's acceleration along the view
+    # axis (m/s^2, standard deviation), the measurement noise's estimate window (frames) and
+    # the innovation, in standard deviations, beyond which a measurement is clamped.
+    depth_acceleration: float = 4.0
+    depth_noise_window: int = 15
+    depth_gate: float = 2.5
     # 1-euro filter on q: cutoff (Hz) = min_cutoff + beta * |speed|, speed in rad/s for
     # angles and m/s for the root position (hence its own, larger beta).
     filter_min_cutoff: float = 5.0
@@ -72,11 +78,13 @@ class FitConfig:
 
     def __post_init__(self) -> None:
         for name in ("w_ik", "w_proj", "w_smooth", "w_depth", "w_anchor", "w_prior", "filter_beta", "filter_beta_root",
-                     "tolerance"):
+                     "tolerance", "depth_acceleration", "depth_gate"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0.0):
                 raise ConfigError(f"fit: {name} must be a non-negative number, got {getattr(self, name)}")
         if self.iterations < 1 or self.cold_iterations < 1 or self.min_keypoints < 3:
             raise ConfigError("fit: iterations must be >= 1 and min_keypoints >= 3")
+        if self.depth_noise_window < 3:
+            raise ConfigError("fit: depth_noise_window must be >= 3 frames")
 
 
 class OneEuroFilter:
@@ -109,6 +117,65 @@ class OneEuroFilter:
         self._x = self._x + a * (x - self._x)
         self._t = t
         return self._x.copy()
+
+
+class DepthTracker:
+    """Robust constant-velocity Kalman filter of the root's depth along the camera axis.
+
+    A monocular detection's depth is its 3D size over its 2D size: for a small, far subject a
+    few per cent of error in the detector's 3D (a hip width collapsing for one frame, an arm
+    swung towards the camera) is tens of centimetres, from one frame to the next (on the real
+    sports2d clip, 8 m away, single-frame jumps of 0.9 m). A person's root cannot do that: its
+    depth follows a constant-velocity model driven by an acceleration of standard deviation
+    ``acceleration`` (m/s^2). The measurement noise is estimated from the data (the robust
+    spread of the measurements' second differences over the last ``window`` frames), so
+    clean 3D (mocap) is followed closely and a jittery detector is smoothed hard; an
+    innovation beyond ``gate`` standard deviations is clamped to it, so a single outlier
+    frame moves the estimate by a bounded step.
+    """
+
+    def __init__(self, acceleration: float, window: int, gate: float) -> None:
+        self.acceleration, self.window, self.gate = acceleration, window, gate
+        self.reset()
+
+    def reset(self) -> None:
+        self._x: FloatArray | None = None  # depth (m), its rate (m/s)
+        self._P = np.zeros((2, 2))
+        self._t = 0.0
+        self._measured: list[float] = []
+
+    def _noise(self) -> float:
+        """Standard deviation (m) of one measurement, from the recent second differences."""
+        z = np.asarray(self._measured)
+        if z.size < 3:
+            return 0.05 * abs(float(z[-1]))  # a few per cent of the depth until it is measured
+        second = np.abs(z[2:] - 2.0 * z[1:-1] + z[:-2])
+        # Median absolute second difference of white noise is 0.6745 * sqrt(6) sigma.
+        return max(float(np.median(second)) / (0.6745 * np.sqrt(6.0)), 1e-3)
+
+    def __call__(self, depth: float, t: float, default_dt: float) -> float:
+        """The tracked depth after the measurement ``depth`` (m) at time ``t`` (s)."""
+        self._measured = [*self._measured[1 - self.window:], depth]
+        if self._x is None:
+            self._x, self._t = np.array([depth, 0.0]), t
+            sigma = self._noise()
+            self._P = np.diag([sigma**2, 1.0])
+            return depth
+        dt = t - self._t if t > self._t else default_dt
+        self._t = t
+        F = np.array([[1.0, dt], [0.0, 1.0]])
+        G = np.array([0.5 * dt * dt, dt])
+        x = F @ self._x
+        P = F @ self._P @ F.T + self.acceleration**2 * np.outer(G, G)
+        r = self._noise() ** 2
+        s = P[0, 0] + r
+        innovation = depth - x[0]
+        bound = self.gate * np.sqrt(s)
+        innovation = float(np.clip(innovation, -bound, bound))
+        k = P[:, 0] / s
+        self._x = x + k * innovation
+        self._P = P - np.outer(k, P[0])
+        return float(self._x[0])
 
 
 class KinematicEnergy:
@@ -210,11 +277,13 @@ class KinematicFitter:
         beta = np.full(character.model.nq, c.filter_beta)
         beta[:3] = c.filter_beta_root
         self._filter = OneEuroFilter(c.filter_min_cutoff, beta, c.filter_d_cutoff)
+        self._depth = DepthTracker(c.depth_acceleration, c.depth_noise_window, c.depth_gate)
         self.reset()
 
     def reset(self) -> None:
         """Forget the motion so far (the next frame starts cold)."""
         self._filter.reset()
+        self._depth.reset()
         self._q_fit: FloatArray | None = None
         self._roots: list[FloatArray] = []
         self._q_out: FloatArray | None = None
@@ -261,7 +330,12 @@ class KinematicFitter:
         else:
             q0 = self._q_fit
         aligned = q0[:3] if cold else self._aligned_root(relative, pixels, weights)
-        depth = float(self.R_wc[:, 2] @ (aligned - self.T_world_camera[:3, 3]))
+        if cold:
+            self._depth.reset()
+        view = self.R_wc[:, 2]
+        measured = float(view @ (aligned - self.T_world_camera[:3, 3]))
+        depth = self._depth(measured, keypoints.t, 1.0 / self.fps)
+        aligned = aligned + (depth - measured) * view
         energy.set_frame(relative, pixels, weights, self._roots, aligned, max(depth, 0.1))
         iterations = c.cold_iterations if cold else c.iterations
         q, _ = solve_lm(q0, energy, self.character.q_lower, self.character.q_upper, iterations, c.tolerance)
