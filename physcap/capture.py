@@ -328,8 +328,8 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
         for frame, keypoints, arrival, detected in _chain(warmup, items):
             if not has_person(keypoints):
                 track.no_person += 1
-            kinematic = fitter(keypoints)
-            state = contacts(keypoints)
+            state = contacts(keypoints)  # from the 2D keypoints alone; Stage I keeps planted feet still
+            kinematic = fitter(keypoints, state.contacts)
             pose = physics(kinematic, state)
             if retarget_stage is not None or streamer is not None:
                 root, rotations = pose.q[:3], matrix_to_quat(character.local_rotations(pose.q)[0])

@@ -34,7 +34,7 @@ from .character import Character
 from .conventions import keypoint_set
 from .errors import ConfigError
 from .ik import PointKinematics, solve_lm
-from .records import Keypoints, KinematicPose
+from .records import CONTACT_NAMES, Keypoints, KinematicPose
 
 FloatArray = NDArray[np.float64]
 
@@ -57,6 +57,11 @@ class FitConfig:
     w_depth: float = 0.3
     w_anchor: float = 3.0
     w_prior: float = 0.02
+    # E_planted (ours, off by default; see the README): a contact point Stage II flags planted
+    # keeps its horizontal position. It stills Stage I's own feet, so the report's Stage I
+    # skating no longer measures a physics-free baseline.
+    w_planted: float = 0.0
+    planted_release: float = 0.15  # m: a planted point pulled further than this by the rest follows
     min_confidence: float = 0.5  # keypoints below it are ignored
     min_keypoints: int = 8  # fewer usable keypoints: the frame is flagged and the pose held
     iterations: int = 6  # warm-started frames
@@ -77,8 +82,8 @@ class FitConfig:
     filter_d_cutoff: float = 4.0
 
     def __post_init__(self) -> None:
-        for name in ("w_ik", "w_proj", "w_smooth", "w_depth", "w_anchor", "w_prior", "filter_beta", "filter_beta_root",
-                     "tolerance", "depth_acceleration", "depth_gate"):
+        for name in ("w_ik", "w_proj", "w_smooth", "w_depth", "w_anchor", "w_prior", "w_planted", "planted_release",
+                     "filter_beta", "filter_beta_root", "tolerance", "depth_acceleration", "depth_gate"):
             if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0.0):
                 raise ConfigError(f"fit: {name} must be a non-negative number, got {getattr(self, name)}")
         if self.iterations < 1 or self.cold_iterations < 1 or self.min_keypoints < 3:
@@ -147,8 +152,8 @@ class DepthTracker:
     def _noise(self) -> float:
         """Standard deviation (m) of one measurement, from the recent second differences."""
         z = np.asarray(self._measured)
-        if z.size < 3:
-            return 0.05 * abs(float(z[-1]))  # a few per cent of the depth until it is measured
+        if z.size < 5:  # a few per cent of the depth until three second differences are seen
+            return 0.05 * abs(float(z[-1]))
         second = np.abs(z[2:] - 2.0 * z[1:-1] + z[:-2])
         # Median absolute second difference of white noise is 0.6745 * sqrt(6) sigma.
         return max(float(np.median(second)) / (0.6745 * np.sqrt(6.0)), 1e-3)
@@ -157,9 +162,9 @@ class DepthTracker:
         """The tracked depth after the measurement ``depth`` (m) at time ``t`` (s)."""
         self._measured = [*self._measured[1 - self.window:], depth]
         if self._x is None:
+            # A cold start's depth can be metres off (a detector's first frames): start unsure.
             self._x, self._t = np.array([depth, 0.0]), t
-            sigma = self._noise()
-            self._P = np.diag([sigma**2, 1.0])
+            self._P = np.diag([(0.25 * depth) ** 2, 1.0])
             return depth
         dt = t - self._t if t > self._t else default_dt
         self._t = t
@@ -183,7 +188,7 @@ class KinematicEnergy:
 
     def __init__(self, character: Character, points: tuple[str, ...], intrinsics: Intrinsics,
                  T_world_camera: FloatArray, config: FitConfig) -> None:
-        self.kinematics = PointKinematics(character, points)
+        self.kinematics = PointKinematics(character, (*points, *CONTACT_NAMES))
         self.intrinsics, self.config = intrinsics, config
         T_camera_world = invert_transform(T_world_camera)
         self.R_cw, self.t_cw = T_camera_world[:3, :3].copy(), T_camera_world[:3, 3].copy()
@@ -192,12 +197,21 @@ class KinematicEnergy:
         self._ik, self._proj = slice(0, 3 * n), slice(3 * n, 5 * n)
         self._smooth, self._depth, self._anchor = slice(5 * n, 5 * n + 3), 5 * n + 3, 5 * n + 4
         self._prior = slice(5 * n + 5, 5 * n + nv - 1)
-        self._r = np.zeros(5 * n + nv - 1)
+        self._planted = slice(5 * n + nv - 1, 5 * n + nv - 1 + 2 * len(CONTACT_NAMES))
+        self._n = n
+        self._r = np.zeros(self._planted.stop)
         self._J = np.zeros((self._r.size, nv))
         self._J[self._prior, 6:] = config.w_prior * np.eye(nv - 6)
         self._focal = np.array([intrinsics.fx, intrinsics.fy])
         self._centre = np.array([intrinsics.cx, intrinsics.cy])
         self.set_frame(np.zeros((n, 3)), np.zeros((n, 2)), np.zeros(n), [], np.zeros(3), 1.0)
+        self.set_planted(np.zeros((len(CONTACT_NAMES), 2)), np.zeros(len(CONTACT_NAMES), dtype=bool))
+
+    def set_planted(self, locks: FloatArray, planted: NDArray[np.bool_]) -> None:
+        """E_planted: the horizontal world positions (4, 2) the ``planted`` (4,) contact points
+        (``CONTACT_NAMES``) are held at; the others are free."""
+        self._locks = locks
+        self._w_planted = np.repeat(np.where(planted, self.config.w_planted, 0.0), 2)
 
     def set_frame(self, targets: FloatArray, pixels: FloatArray, weights: FloatArray,
                   previous_roots: list[FloatArray], aligned_root: FloatArray, depth: float) -> None:
@@ -218,7 +232,8 @@ class KinematicEnergy:
         self._J[self._anchor, :3] = c.w_anchor * self.view_axis
 
     def __call__(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
-        positions, jacobian = self.kinematics(q)
+        every, every_jacobian = self.kinematics(q)
+        positions, jacobian = every[:self._n], every_jacobian[:self._n]
         r, J, nv = self._r, self._J, q.size
         # E_IK: the prismatic root columns cancel against the root in "x_p - root".
         w = self._w_ik[:, None]
@@ -244,6 +259,9 @@ class KinematicEnergy:
         r[self._depth] = self._w_depth * (self.view_axis @ (root - self._root_prev))
         r[self._anchor] = self.config.w_anchor * (self.view_axis @ (root - self._aligned_root))
         r[self._prior] = self.config.w_prior * q[6:]
+        # E_planted: the contact points' horizontal offsets from their locks.
+        r[self._planted] = self._w_planted * (every[self._n:, :2] - self._locks).ravel()
+        J[self._planted] = self._w_planted[:, None] * every_jacobian[self._n:, :2].reshape(-1, nv)
         return r.copy(), J.copy()  # the solver keeps the last accepted pair while it tries another
 
 
@@ -286,6 +304,8 @@ class KinematicFitter:
         self._depth.reset()
         self._q_fit: FloatArray | None = None
         self._roots: list[FloatArray] = []
+        self._locks = np.zeros((len(CONTACT_NAMES), 2))
+        self._locked = np.zeros(len(CONTACT_NAMES), dtype=bool)
         self._q_out: FloatArray | None = None
         self._last_valid_t = -np.inf
 
@@ -309,8 +329,9 @@ class KinematicFitter:
             self._energies[convention] = (mapping, energy)
         return self._energies[convention]
 
-    def process(self, keypoints: Keypoints) -> KinematicPose:
-        """The kinematic pose for the next frame's keypoints."""
+    def process(self, keypoints: Keypoints, planted: NDArray[np.bool_] | None = None) -> KinematicPose:
+        """The kinematic pose for the next frame's keypoints; ``planted`` (4,): Stage II's flags
+        of the contact points (``CONTACT_NAMES``) on this frame, which E_planted keeps still."""
         if keypoints.image_size != (self.intrinsics.width, self.intrinsics.height):
             raise ConfigError(f"t={keypoints.t:.3f}s: keypoints of a {keypoints.image_size[0]}x{keypoints.image_size[1]} "
                               f"image, but the intrinsics are for {self.intrinsics.width}x{self.intrinsics.height}")
@@ -337,8 +358,10 @@ class KinematicFitter:
         depth = self._depth(measured, keypoints.t, 1.0 / self.fps)
         aligned = aligned + (depth - measured) * view
         energy.set_frame(relative, pixels, weights, self._roots, aligned, max(depth, 0.1))
+        self._lock_planted(energy, None if cold else planted, q0)
         iterations = c.cold_iterations if cold else c.iterations
         q, _ = solve_lm(q0, energy, self.character.q_lower, self.character.q_upper, iterations, c.tolerance)
+        self._release_planted(q)
         if cold:
             self._filter.reset()
         self._q_fit = q
@@ -346,6 +369,24 @@ class KinematicFitter:
         self._last_valid_t = keypoints.t
         self._q_out = self._filter(q, keypoints.t, 1.0 / self.fps)
         return KinematicPose(keypoints.t, self._q_out, keypoints.image_xy, keypoints.confidence, True)
+
+    def _lock_planted(self, energy: KinematicEnergy, planted: NDArray[np.bool_] | None, q_previous: FloatArray) -> None:
+        """Lock a newly planted contact point where the previous frame had it; free lifted ones."""
+        flags = np.zeros(len(CONTACT_NAMES), dtype=bool) if planted is None else np.asarray(planted, dtype=bool)
+        new = flags & ~self._locked
+        if new.any():
+            self._locks[new] = self.character.contact_points(q_previous)[new, :2]
+        self._locked = flags
+        energy.set_planted(self._locks, self._locked)
+
+    def _release_planted(self, q: FloatArray) -> None:
+        """A locked point the other terms pulled beyond ``planted_release`` is re-locked where
+        it is: the foot really moved (or Stage II was wrong), so the lock follows it."""
+        if not self._locked.any():
+            return
+        now = self.character.contact_points(q)[:, :2]
+        moved = self._locked & (np.linalg.norm(now - self._locks, axis=1) > self.config.planted_release)
+        self._locks[moved] = now[moved]
 
     def _held(self, keypoints: Keypoints) -> KinematicPose:
         q = self._q_out if self._q_out is not None else self._standing_q()

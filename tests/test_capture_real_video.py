@@ -14,6 +14,7 @@ from physcap.calibration import calibrate
 from physcap.camera import Intrinsics
 from physcap.capture import CaptureOptions, capture
 from physcap.detect import MediaPipePose, SameSubject, has_person
+from physcap.kinematic_fit import KinematicFitter
 from physcap.sources import open_source
 
 VIDEO = DATA / "video"
@@ -68,3 +69,20 @@ def test_capture_follows_the_step_down_and_stays_above_the_support(sports2d: Pat
     assert 6.7 <= change["t"] <= 7.0 and -2.5 <= change["height_m"] <= -1.2  # the grass, below the box top
     assert report["plausibility"]["final"]["pnp"] >= 0.98
     assert report["physics"]["restarts"] >= 1
+
+
+def test_stage1_root_depth_does_not_jump_on_a_far_subject(sports2d: Path) -> None:
+    # The man on the box, 8 m away, does jumping jacks (frames 20-150): the detector's 3D
+    # size jitters a few per cent a frame, which used to move the root 0.9 m in depth for
+    # single frames. The tracked depth changes by a bounded step from frame to frame.
+    recording = keypoint_file.load(sports2d)
+    subject = SameSubject()
+    frames = [subject.select(k) for k in recording]
+    camera = Intrinsics.default(*recording.image_size)
+    calibration = calibrate([k for k in frames if has_person(k)][:30], camera, recording.fps)
+    fitter = KinematicFitter(calibration.character, camera, calibration.T_world_camera, recording.fps)
+    view, origin = calibration.T_world_camera[:3, 2], calibration.T_world_camera[:3, 3]
+    depth = np.array([view @ (fitter.process(k).q[:3] - origin) for k in frames[20:150]])
+    steps = np.abs(np.diff(depth))
+    assert 6.0 <= np.median(depth) <= 11.0
+    assert steps.max() < 0.25 and np.median(steps) < 0.06
