@@ -69,7 +69,12 @@ def run(video: Path, live: bool) -> None:
         ("jitter m", f"{stage1['jitter_m']:.4f} -> {final['jitter_m']:.4f}"),
         ("physics fallbacks", str(report["physics"]["fallback_frames"])),
     ]
-    if live_report is not None:
+    if live_report is not None and live_report["latency_ms"]["frames"] == 0:
+        rows.append(("live latency ms", f"no frame after the warm-up (the CNN kept "
+                                        f"{report['input']['frames'] - live_report['input']['frames_dropped_late']} "
+                                        f"of {report['input']['frames']}; dropped "
+                                        f"{live_report['input']['frames_dropped_late']} late frames)"))
+    elif live_report is not None:
         latency, after_cnn = live_report["latency_ms"], live_report["latency_after_cnn_ms"]
         rows.append(("live latency ms", f"arrival -> pose median {latency['median']:.1f}, p95 {latency['p95']:.1f} "
                                         f"over {latency['frames']} frames (target median <= 40); CNN done -> pose "

@@ -482,10 +482,12 @@ def _report(inputs: _Inputs, options: CaptureOptions, calibration: Calibration, 
     support = np.array(track.support)
     k = calibration.intrinsics
     stats = [s.stats for s in stages] + ([stream_stats] if stream_stats.samples else [])
-    def spread(seconds: list[float]) -> dict[str, float]:
+    def spread(seconds: list[float]) -> dict[str, float | None]:
+        # None (JSON null) when no frame came after the warm-up: a short clip, or a live
+        # source faster than the CNN that dropped most frames.
         ms = np.array(seconds) * 1e3
-        return {"median": float(np.median(ms)) if ms.size else 0.0,
-                "p95": float(np.percentile(ms, 95)) if ms.size else 0.0, "frames": int(ms.size)}
+        return {"median": float(np.median(ms)) if ms.size else None,
+                "p95": float(np.percentile(ms, 95)) if ms.size else None, "frames": int(ms.size)}
 
     return {
         "input": {**inputs.description, "frames": n, "fps": inputs.fps, "image_size": list(inputs.size),

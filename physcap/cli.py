@@ -223,7 +223,8 @@ def capture(
     r = result.report
     typer.echo(f"captured {r['input']['frames']} frames at {r['fps']:.1f} fps "
                f"({r['input']['frames_without_person']} without a person); {r['floor']['description']}")
-    typer.echo(f"latency median {r['latency_ms']['median']:.1f} ms; plausibility (Stage I -> final): "
+    latency = r["latency_ms"]["median"]
+    typer.echo(("" if latency is None else f"latency median {latency:.1f} ms; ") + "plausibility (Stage I -> final): "
                f"PNP {r['plausibility']['stage1']['pnp']:.1%} -> {r['plausibility']['final']['pnp']:.1%}, "
                f"foot skating {r['plausibility']['stage1']['foot_skating_m_per_s']:.3f} -> "
                f"{r['plausibility']['final']['foot_skating_m_per_s']:.3f} m/s")

@@ -142,3 +142,14 @@ def test_capture_streams_and_retargets_as_it_goes(tmp_path: Path) -> None:
     rows = np.searchsorted(exported.times, streamed.times - 1e-6)
     np.testing.assert_allclose(streamed.times, exported.times[rows], atol=1e-5)
     np.testing.assert_allclose(streamed.root_positions, exported.root_positions[rows], atol=1e-3)
+
+
+def test_latency_is_null_when_no_frame_comes_after_the_warm_up(tmp_path: Path) -> None:
+    from physcap.capture import CaptureOptions, capture
+
+    report_path = tmp_path / "report.json"
+    options = CaptureOptions(exports=(tmp_path / "anim.bvh",), report=report_path, calibration_frames=600)
+    capture(str(SAMPLE), options)  # 480 frames, all of them waiting for the calibration
+    report = json.loads(report_path.read_text())
+    assert report["latency_ms"] == {"median": None, "p95": None, "frames": 0}
+    assert exporters.load(tmp_path / "anim.bvh").n_frames == 480
