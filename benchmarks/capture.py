@@ -1,6 +1,6 @@
 """Capture benchmark: end-to-end speed against the CNN alone, memory, latency, plausibility.
 
-    PYTHONPATH=. python benchmarks/capture.py [VIDEO ...] [--skip-live]
+    PYTHONPATH=. python benchmarks/capture.py [VIDEO ...] [--skip-live] [--repeats N]
 
 For each video (default: the real videos in ../shared/data/video, and a 640x480 version of
 sports2d_demo made here: its left 4:3 part, resized, as a webcam would frame the subject),
@@ -21,6 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 
 from physcap.capture import CaptureOptions, capture
 from physcap.detect import MediaPipePose
@@ -44,21 +45,28 @@ def cnn_alone(video: Path) -> float:
     return n / (time.perf_counter() - start)
 
 
-def run(video: Path, live: bool) -> None:
-    cnn_fps = cnn_alone(video)
-    memory: list[float] = []
+def run(video: Path, live: bool, repeats: int) -> None:
+    # The CNN alone and the whole pipeline alternate, `repeats` times: this machine's speed
+    # drifts by 10-20 % over a minute (measured), more than the difference being measured.
+    cnn_runs, pipeline_runs = [], []
     with tempfile.TemporaryDirectory() as folder:
         options = CaptureOptions(exports=(Path(folder) / "anim.usda",))
-        report = capture(str(video), options, lambda done, total: memory.append(resident_mb())).report
+        for _ in range(repeats):
+            memory: list[float] = []
+            cnn_runs.append(cnn_alone(video))
+            report = capture(str(video), options, lambda done, total: memory.append(resident_mb())).report
+            pipeline_runs.append(report["fps"])
         live_report = capture(str(video), CaptureOptions(exports=(Path(folder) / "live.usda",), live=True)).report \
             if live else None
+    ratios = [p / c for p, c in zip(pipeline_runs, cnn_runs)]
     stage1, final = report["plausibility"]["stage1"], report["plausibility"]["final"]
     tenth = len(memory) // 10
     print(f"\n{video.name}: {report['input']['frames']} frames {report['input']['image_size']}, "  # noqa: T201
           f"{report['input']['frames_without_person']} without a person; {report['floor']['description']}")
     rows = [
-        ("CNN alone fps", f"{cnn_fps:.1f}"),
-        ("end-to-end fps", f"{report['fps']:.1f}  (ratio {report['fps'] / cnn_fps:.2f}, target >= 0.90)"),
+        ("CNN alone fps", f"{np.median(cnn_runs):.1f}  (median of {repeats})"),
+        ("end-to-end fps", f"{np.median(pipeline_runs):.1f}  (ratio: median {np.median(ratios):.2f} of "
+                           f"{', '.join(f'{r:.2f}' for r in ratios)}; target >= 0.90)"),
         ("stage medians ms", ", ".join(f"{k} {v['median_ms']:.2f} (p95 {v['p95_ms']:.2f})"
                                       for k, v in report["stages_ms"].items())),
         ("resident MB", f"after 10 % {memory[tenth]:.0f}, end {memory[-1]:.0f}, growth {memory[-1] - memory[tenth]:+.0f}"),
@@ -108,11 +116,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("videos", nargs="*", type=Path)
     parser.add_argument("--skip-live", action="store_true")
+    parser.add_argument("--repeats", type=int, default=3, help="alternating CNN-alone / pipeline runs per video")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as folder:
         videos = args.videos or [*sorted(VIDEOS.glob("*.mp4")), webcam_sized(VIDEOS / "sports2d_demo.mp4", Path(folder))]
         for video in videos:
-            run(video, not args.skip_live)
+            run(video, not args.skip_live, args.repeats)
 
 
 if __name__ == "__main__":
