@@ -18,7 +18,8 @@ Per input frame, ``PhysicsOptimiser.process`` runs:
        motion, one force per contact point inside its linearised friction cone (piqp), fitted
        to a low-passed demand with softer root position gains (see ``PhysicsConfig``);
    (d) the QP of Eq. 10 over qddot, with tau = M qddot + c - J^T lambda eliminated:
-       ``|qddot - qddot_des|^2 + tau^T W tau`` under the contact velocity constraints on the
+       ``|qddot - qddot_des|^2 + tau^T W tau`` (the ankles' pitch rows of the first term
+       weighed less: the foot is light) under the contact velocity constraints on the
        next step's velocity (normal >= 0, or positive to lift a point out of the floor;
        |tangential| <= sigma). Without contact it is solved in closed form; with contacts it
        is condensed onto the constraint rows (Cholesky of the 43 x 43 Hessian, then a box QP
@@ -114,6 +115,13 @@ class PhysicsConfig:
     kinematic_acceleration_gain: float = 0.5
     velocity_smoothing: float = 0.7
     acceleration_weight: float = 1.0  # weight of |qddot - qddot_des|^2
+    # The ankles' dorsiflexion rows of that term weigh this share: the foot is light, and a
+    # foot landing toe-first must pitch flat within one step. At full weight the QP stopped
+    # the slapping forefoot by lifting the whole body instead (a runner's touchdown: root
+    # +85 m/s^2 and 9 BW of residual for one step, the root bouncing up at 0.25 m/s while the
+    # truth kept descending). Measured with the vertical residual weight below: 0.1 took 16_35
+    # (a run) from MPJPE 1.024 to 1.014 of the input's alone; 0.02 cost a jump 1.012.
+    ankle_acceleration_share: float = 0.07
     # Eq. 10's weights (the paper gives none): per unit of |qddot - qddot_des|^2, in
     # (rad/s^2 per N m)^2. One weight for the whole residual root wrench: 1e-3 left the root
     # short of its tracking (MPJPE up to 1.19 of the input's), 3e-4 let the residual carry
@@ -124,10 +132,13 @@ class PhysicsConfig:
     # delayed (16_35: the residual arrested the landing, 2 BW, and the stance lagged 1.5
     # frames). Measured against 5e-4 for all six (with sigma 0.15, anchor gain 2): horizontal
     # 7e-4, vertical 3.5e-4, torque 3.5e-4: worst MPJPE 1.000 -> 0.998, e_smooth median
-    # 0.59 -> 0.554; horizontal 1e-3: e_smooth 0.528 but a jump's MPJPE 1.01.
+    # 0.59 -> 0.554; horizontal 1e-3: e_smooth 0.528 but a jump's MPJPE 1.01. With Stage
+    # II's retrained flags (running stances now flagged) 16_35 rose to 1.024; with the ankle
+    # share above, vertical 2.2e-4: worst MPJPE 0.999, walking step peak 1.50 -> 1.42 BW;
+    # 2.5e-4: 1.001; 1.8e-4: a run's feet dip under the floor on one frame (PNP 96.8 %).
     joint_torque_weight: float = 1e-4
     root_horizontal_force_weight: float = 7e-4
-    root_vertical_force_weight: float = 3.5e-4
+    root_vertical_force_weight: float = 2.2e-4
     root_torque_weight: float = 3.5e-4
     force_regularisation: float = 1e-4  # ridge on |lambda|^2 in Eq. 7 (spreads load over the points)
     # Eq. 7's rows: the vertical force row has weight 1. Horizontal demands are friction-limited
@@ -169,7 +180,8 @@ class PhysicsConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0.0):
                 raise ConfigError(f"physics setting {name} must be a finite non-negative number, got {value}")
-        for name in ("step", "acceleration_weight", "max_root_deviation", "velocity_smoothing", "anchor_frames"):
+        for name in ("step", "acceleration_weight", "max_root_deviation", "velocity_smoothing", "anchor_frames",
+                     "ankle_acceleration_share"):
             if getattr(self, name) <= 0.0:
                 raise ConfigError(f"physics setting {name} must be positive, got {getattr(self, name)}")
         shares = ("correction_rate", "penetration_recovery", "velocity_smoothing")
@@ -301,7 +313,10 @@ class PhysicsOptimiser:
         self._grf_qp = _BoxQP()
         self._contact_qp = _BoxQP()
         self._lower_triangle = np.tril_indices(N_Q, -1)
-        self._identity = np.eye(N_Q)
+        self._acceleration_weight = np.ones(N_Q)
+        self._acceleration_weight[[character.dof_index(f"{s}_ankle_dorsiflexion") for s in "lr"]] = \
+            cfg.ankle_acceleration_share
+        self._acceleration_diagonal = np.diag(self._acceleration_weight)
         self._zero = np.zeros(N_Q)
         self._neck, self._pelvis = character.point_frame_ids(("neck", "pelvis"))
         self._knees = [character.dof_index(f"{s}_knee_flexion") for s in "lr"]
@@ -448,7 +463,7 @@ class PhysicsOptimiser:
         c = pin.nonLinearEffects(model, data, q, qdot)
         MW = M * self._tau_weight
         H = MW @ M
-        H += self._identity
+        H += self._acceleration_diagonal
         factor, info = dpotrf(H, lower=1, clean=0)  # LAPACK directly: scipy's wrappers cost more
         if info != 0:
             raise SolverError("the accelerations' Hessian is not positive definite")
@@ -466,7 +481,7 @@ class PhysicsOptimiser:
                 Jc = J[in_contact].reshape(3 * k, N_Q)
                 lam[in_contact] = self._ground_forces(Jc, self._demand).reshape(k, 3)
                 h -= Jc.T @ lam[in_contact].ravel()
-            qddot = dpotrs(factor, qddot_des - MW @ h, lower=1)[0]
+            qddot = dpotrs(factor, self._acceleration_weight * qddot_des - MW @ h, lower=1)[0]
             if k:
                 qddot = self._constrain_contacts(factor, qddot, Jc, velocity[in_contact], heights[in_contact],
                                                  drift[in_contact], planted[in_contact],

@@ -153,6 +153,22 @@ def test_input_on_the_other_euler_branch_is_followed_without_a_spin(character: C
     assert all(o.status == "ok" for o in out)
 
 
+def test_a_toe_first_landing_pitches_the_foot_flat_instead_of_lifting_the_body(character: Character) -> None:
+    fps = 25.0
+    q0 = character.neutral_q()
+    ankles = [character.dof_index(f"{s}_ankle_dorsiflexion") for s in "lr"]
+    q0[ankles] = np.radians(-25.0)  # toes down
+    q0[2] -= character.contact_points(q0)[:, 2].min()
+    times = np.arange(8) / fps
+    falling = [q0 + np.r_[0.0, 0.0, 0.12 - 1.0 * t, np.zeros(40)] for t in times]  # 1 m/s, lands at frame 3
+    optimiser = PhysicsOptimiser(character, fps)
+    out = [optimiser.process(pose(t, q), ContactState(0.0, np.zeros(5))) for t, q in zip(times, falling)]
+    assert all(o.qdot[2] < 0.0 for o in out)  # no bounce
+    flattened = np.degrees(out[-1].q[ankles] - q0[ankles])
+    assert np.all(flattened > 10.0)  # at the full acceleration weight the ankles moved 1.6 degrees
+    assert all(o.status == "ok" for o in out)
+
+
 def test_airborne_body_keeps_flying_through_dropped_frames(character: Character) -> None:
     fps, v0 = 25.0, 1.5
     q0 = character.neutral_q()
