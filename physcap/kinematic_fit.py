@@ -188,7 +188,10 @@ class KinematicEnergy:
 
     def __init__(self, character: Character, points: tuple[str, ...], intrinsics: Intrinsics,
                  T_world_camera: FloatArray, config: FitConfig) -> None:
-        self.kinematics = PointKinematics(character, (*points, *CONTACT_NAMES))
+        # E_planted's contact points are tracked only when the term is on: off (the default),
+        # they would cost the solver four more points and eight zero rows every iteration.
+        planted_points = CONTACT_NAMES if config.w_planted > 0.0 else ()
+        self.kinematics = PointKinematics(character, (*points, *planted_points))
         self.intrinsics, self.config = intrinsics, config
         T_camera_world = invert_transform(T_world_camera)
         self.R_cw, self.t_cw = T_camera_world[:3, :3].copy(), T_camera_world[:3, 3].copy()
@@ -197,7 +200,7 @@ class KinematicEnergy:
         self._ik, self._proj = slice(0, 3 * n), slice(3 * n, 5 * n)
         self._smooth, self._depth, self._anchor = slice(5 * n, 5 * n + 3), 5 * n + 3, 5 * n + 4
         self._prior = slice(5 * n + 5, 5 * n + nv - 1)
-        self._planted = slice(5 * n + nv - 1, 5 * n + nv - 1 + 2 * len(CONTACT_NAMES))
+        self._planted = slice(5 * n + nv - 1, 5 * n + nv - 1 + 2 * len(planted_points))
         self._n = n
         self._r = np.zeros(self._planted.stop)
         self._J = np.zeros((self._r.size, nv))
@@ -211,7 +214,8 @@ class KinematicEnergy:
         """E_planted: the horizontal world positions (4, 2) the ``planted`` (4,) contact points
         (``CONTACT_NAMES``) are held at; the others are free."""
         self._locks = locks
-        self._w_planted = np.repeat(np.where(planted, self.config.w_planted, 0.0), 2)
+        weights = np.repeat(np.where(planted, self.config.w_planted, 0.0), 2)
+        self._w_planted = weights if self.config.w_planted > 0.0 else np.zeros(0)
 
     def set_frame(self, targets: FloatArray, pixels: FloatArray, weights: FloatArray,
                   previous_roots: list[FloatArray], aligned_root: FloatArray, depth: float) -> None:
@@ -259,9 +263,9 @@ class KinematicEnergy:
         r[self._depth] = self._w_depth * (self.view_axis @ (root - self._root_prev))
         r[self._anchor] = self.config.w_anchor * (self.view_axis @ (root - self._aligned_root))
         r[self._prior] = self.config.w_prior * q[6:]
-        # E_planted: the contact points' horizontal offsets from their locks.
-        r[self._planted] = self._w_planted * (every[self._n:, :2] - self._locks).ravel()
-        J[self._planted] = self._w_planted[:, None] * every_jacobian[self._n:, :2].reshape(-1, nv)
+        if self._w_planted.size:  # E_planted: the contact points' horizontal offsets from their locks
+            r[self._planted] = self._w_planted * (every[self._n:, :2] - self._locks).ravel()
+            J[self._planted] = self._w_planted[:, None] * every_jacobian[self._n:, :2].reshape(-1, nv)
         return r.copy(), J.copy()  # the solver keeps the last accepted pair while it tries another
 
 
@@ -358,7 +362,7 @@ class KinematicFitter:
         depth = self._depth(measured, keypoints.t, 1.0 / self.fps)
         aligned = aligned + (depth - measured) * view
         energy.set_frame(relative, pixels, weights, self._roots, aligned, max(depth, 0.1))
-        self._lock_planted(energy, None if cold else planted, q0)
+        self._lock_planted(energy, None if cold or c.w_planted == 0.0 else planted, q0)
         iterations = c.cold_iterations if cold else c.iterations
         q, _ = solve_lm(q0, energy, self.character.q_lower, self.character.q_upper, iterations, c.tolerance)
         self._release_planted(q)
