@@ -316,7 +316,6 @@ class PhysicsOptimiser:
         self._acceleration_weight = np.ones(N_Q)
         self._acceleration_weight[[character.dof_index(f"{s}_ankle_dorsiflexion") for s in "lr"]] = \
             cfg.ankle_acceleration_share
-        self._acceleration_diagonal = np.diag(self._acceleration_weight)
         self._zero = np.zeros(N_Q)
         self._neck, self._pelvis = character.point_frame_ids(("neck", "pelvis"))
         self._knees = [character.dof_index(f"{s}_knee_flexion") for s in "lr"]
@@ -463,7 +462,7 @@ class PhysicsOptimiser:
         c = pin.nonLinearEffects(model, data, q, qdot)
         MW = M * self._tau_weight
         H = MW @ M
-        H += self._acceleration_diagonal
+        H.flat[::N_Q + 1] += self._acceleration_weight
         factor, info = dpotrf(H, lower=1, clean=0)  # LAPACK directly: scipy's wrappers cost more
         if info != 0:
             raise SolverError("the accelerations' Hessian is not positive definite")
