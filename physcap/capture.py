@@ -309,8 +309,7 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
         # Stage II's network is tiny: more intra-op threads only add synchronisation stalls
         # (p95 24 ms with 2 threads against 0.35 ms with one, measured here).
         torch.set_num_threads(1)
-        kinematic_fitter = KinematicFitter(character, intrinsics, calibration.T_world_camera, inputs.fps)
-        fitter = Timed("fit", kinematic_fitter.process)
+        fitter = Timed("fit", KinematicFitter(character, intrinsics, calibration.T_world_camera, inputs.fps).process)
         contacts = Timed("contacts", ContactDetector().process)
         physics_stage = _Physics(character, inputs.fps)
         physics = Timed("physics", physics_stage.process)
@@ -328,7 +327,7 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
         for frame, keypoints, arrival, detected in _chain(warmup, items):
             if not has_person(keypoints):
                 track.no_person += 1
-            state = contacts(keypoints)  # from the 2D keypoints alone; Stage I keeps planted feet still
+            state = contacts(keypoints)  # from the 2D keypoints alone; Stage I's optional E_planted uses it
             kinematic = fitter(keypoints, state.contacts)
             pose = physics(kinematic, state)
             if retarget_stage is not None or streamer is not None:
