@@ -5,9 +5,10 @@
 For each video (default: the real videos in ../shared/data/video, and a 640x480 version of
 sports2d_demo made here: its left 4:3 part, resized, as a webcam would frame the subject),
 in one process:
-1. the CNN alone (decode + MediaPipe) over every frame: its fps;
+1. the CNN alone (decode + MediaPipe in one loop) over every frame: its fps; and the CNN fed
+   by a decoder thread, as the pipeline feeds it: the CNN's own ceiling;
 2. the whole pipeline (`physcap.capture.capture`, exporting USD): fps, the ratio to (1)
-   (target >= 0.9), resident memory over the clip (target: flat), Stage I vs final PNP and
+   (target >= 0.9; the ratio to the CNN's ceiling is printed beside it), resident memory over the clip (target: flat), Stage I vs final PNP and
    foot skating (targets: final PNP >= 98 %, skating <= 30 % of Stage I's);
 3. live mode (the file played at its frame rate as a camera would deliver it): median and p95
    latency from a frame's arrival to its exported pose (target: median <= 40 ms).
@@ -26,6 +27,7 @@ import numpy as np
 from physcap.capture import CaptureOptions, capture
 from physcap.detect import MediaPipePose
 from physcap.sources import open_source
+from physcap.timing import in_background
 
 VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "video"
 PAGE = os.sysconf("SC_PAGE_SIZE")
@@ -36,8 +38,11 @@ def resident_mb() -> float:
         return int(statm.read().split()[1]) * PAGE / 2**20
 
 
-def cnn_alone(video: Path) -> float:
-    with open_source(video) as frames, MediaPipePose() as detector:
+def cnn_alone(video: Path, decode_ahead: bool = False) -> float:
+    """fps of decoding and the CNN in one loop; with ``decode_ahead``, of the CNN fed by a
+    decoder thread as the pipeline feeds it (the CNN's own ceiling on this machine)."""
+    with open_source(video) as source, MediaPipePose() as detector:
+        frames = in_background(source, maxsize=2) if decode_ahead else source
         start, n = time.perf_counter(), 0
         for frame in frames:
             detector.process(frame)
@@ -48,25 +53,30 @@ def cnn_alone(video: Path) -> float:
 def run(video: Path, live: bool, repeats: int) -> None:
     # The CNN alone and the whole pipeline alternate, `repeats` times: this machine's speed
     # drifts by 10-20 % over a minute (measured), more than the difference being measured.
-    cnn_runs, pipeline_runs = [], []
+    cnn_runs, cnn_ahead_runs, pipeline_runs = [], [], []
     with tempfile.TemporaryDirectory() as folder:
         options = CaptureOptions(exports=(Path(folder) / "anim.usda",))
         for _ in range(repeats):
             memory: list[float] = []
             cnn_runs.append(cnn_alone(video))
+            cnn_ahead_runs.append(cnn_alone(video, decode_ahead=True))
             report = capture(str(video), options, lambda done, total: memory.append(resident_mb())).report
             pipeline_runs.append(report["fps"])
         live_report = capture(str(video), CaptureOptions(exports=(Path(folder) / "live.usda",), live=True)).report \
             if live else None
     ratios = [p / c for p, c in zip(pipeline_runs, cnn_runs)]
+    ratios_ahead = [p / c for p, c in zip(pipeline_runs, cnn_ahead_runs)]
     stage1, final = report["plausibility"]["stage1"], report["plausibility"]["final"]
     tenth = len(memory) // 10
     print(f"\n{video.name}: {report['input']['frames']} frames {report['input']['image_size']}, "  # noqa: T201
           f"{report['input']['frames_without_person']} without a person; {report['floor']['description']}")
     rows = [
-        ("CNN alone fps", f"{np.median(cnn_runs):.1f}  (median of {repeats})"),
+        ("CNN alone fps", f"{np.median(cnn_runs):.1f}  (median of {repeats}; decoder thread ahead: "
+                          f"{np.median(cnn_ahead_runs):.1f})"),
         ("end-to-end fps", f"{np.median(pipeline_runs):.1f}  (ratio: median {np.median(ratios):.2f} of "
                            f"{', '.join(f'{r:.2f}' for r in ratios)}; target >= 0.90)"),
+        ("  to CNN, decoder ahead", f"ratio median {np.median(ratios_ahead):.2f} of "
+                                   f"{', '.join(f'{r:.2f}' for r in ratios_ahead)}"),
         ("stage medians ms", ", ".join(f"{k} {v['median_ms']:.2f} (p95 {v['p95_ms']:.2f})"
                                       for k, v in report["stages_ms"].items())),
         ("resident MB", f"after 10 % {memory[tenth]:.0f}, end {memory[-1]:.0f}, growth {memory[-1] - memory[tenth]:+.0f}"),

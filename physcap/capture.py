@@ -38,7 +38,7 @@ from .geometry import matrix_to_quat
 from .records import CONTACT_NAMES, N_Q, Clip, ContactState, Frame, Keypoints, KinematicPose, PhysicsPose
 from .sources import open_source
 from .support import SupportHeight
-from .timing import StageStats, Timed, produce_in_background
+from .timing import StageStats, Timed, in_background
 
 FloatArray = NDArray[np.float64]
 log = logging.getLogger(__name__)
@@ -252,6 +252,7 @@ class _Inputs:
     def __init__(self, spec: str, options: CaptureOptions, track: _Track) -> None:
         self.detector: MediaPipePose | None = None
         self.source = None
+        self._frames: Iterator[Frame] | None = None
         self.subject = SameSubject()
         if spec.endswith(KEYPOINT_SUFFIX):
             recording = keypoint_file.load(Path(spec))
@@ -263,25 +264,29 @@ class _Inputs:
         self.source = open_source(spec)
         self.fps, self.size, self.frame_count = self.source.fps, self.source.size, self.source.frame_count
         self.recorded_intrinsics = None
-        self.description = {"kind": "webcam" if spec.startswith("webcam:") else "video or images", "path": spec}
+        webcam = spec.startswith("webcam:")
+        self.description = {"kind": "webcam" if webcam else "video or images", "path": spec}
         self.detector = MediaPipePose()
         self.detect = Timed("detect", self.detector.process)
-        frames = iter(self.source)
-        timed = _paced(frames, self.fps, track) if options.live and not spec.startswith("webcam:") else _arrivals(frames)
-
-        def detect(item: tuple[Frame, float]) -> tuple[Keypoints, float]:
-            return self.detect(item[0]), time.perf_counter()
-
-        self._items = (
-            (frame, keypoints, arrival, detected)
-            for (frame, arrival), (keypoints, detected) in produce_in_background(timed, detect)
-        )
+        # A file is decoded a frame or two ahead of the CNN, in a thread of its own: decoding
+        # costs 3-19 ms a frame on the shared videos, which would otherwise add to the CNN's time
+        # in one thread. A webcam is read only when the CNN is ready: frames read ahead would
+        # wait in the queue and arrive late.
+        self._frames = iter(self.source) if webcam else in_background(self.source, maxsize=2, name="physcap-decoder")
+        timed = _paced(self._frames, self.fps, track) if options.live and not webcam else _arrivals(self._frames)
+        self._items = in_background(
+            ((frame, self.detect(frame), arrival, time.perf_counter()) for frame, arrival in timed),
+            name="physcap-cnn")
 
     def __iter__(self) -> Iterator[_Item]:
         return ((frame, self.subject.select(keypoints), arrival, detected)
                 for frame, keypoints, arrival, detected in self._items)
 
     def close(self) -> None:
+        for stream in (self._items, self._frames):  # the CNN's thread, then the decoder's, before their resources go
+            close = getattr(stream, "close", None)
+            if close is not None:
+                close()
         if self.detector is not None:
             self.detector.close()
         if self.source is not None:

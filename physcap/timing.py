@@ -1,4 +1,4 @@
-"""Per-stage latency statistics and a bounded background producer for the pipeline."""
+"""Per-stage latency statistics and bounded background producers for the pipeline."""
 
 from __future__ import annotations
 
@@ -51,28 +51,33 @@ class Timed(Generic[P, U]):
 _DONE = object()
 
 
-def produce_in_background(items: Iterable[T], work: Callable[[T], U], maxsize: int = 4) -> Iterator[tuple[T, U]]:
-    """Yield ``(item, work(item))`` while a thread computes ahead, at most ``maxsize`` ahead.
+def in_background(items: Iterable[T], maxsize: int = 4, name: str = "physcap-producer") -> Iterator[T]:
+    """Yield ``items`` while a thread named ``name`` iterates them ahead, at most ``maxsize`` ahead.
 
-    On two cores this overlaps the CNN (which releases the GIL inside its runtime) with the
-    fit and the physics of earlier frames. An exception in the thread is raised here, and
-    closing the iterator early stops the thread.
+    On two cores this overlaps the video decoder with the CNN (both release the GIL inside
+    their native code), and the CNN with the fit and the physics of earlier frames. An
+    exception in the thread is raised here; closing the iterator early stops the thread and
+    closes ``items`` (so a chain of these stops from its end).
     """
     results: queue.Queue[object] = queue.Queue(maxsize=maxsize)
     stop = threading.Event()
+    source = iter(items)
 
     def run() -> None:
         try:
-            for item in items:
+            for item in source:
                 if stop.is_set():
                     return
-                results.put((item, work(item)))
+                results.put(item)
         except BaseException as exc:  # handed to the consumer, which re-raises it
             results.put(exc)
         finally:
+            close = getattr(source, "close", None)
+            if close is not None:
+                close()
             results.put(_DONE)
 
-    thread = threading.Thread(target=run, name="physcap-producer", daemon=True)
+    thread = threading.Thread(target=run, name=name, daemon=True)
     thread.start()
     try:
         while True:

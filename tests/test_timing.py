@@ -6,7 +6,7 @@ import threading
 
 import pytest
 
-from physcap.timing import StageStats, Timed, produce_in_background
+from physcap.timing import StageStats, Timed, in_background
 
 
 def test_stats_median_and_p95() -> None:
@@ -33,7 +33,7 @@ def test_background_producer_keeps_order_and_runs_in_another_thread() -> None:
         threads.add(threading.current_thread().name)
         return item * item
 
-    assert list(produce_in_background(range(50), work, maxsize=2)) == [(i, i * i) for i in range(50)]
+    assert list(in_background((work(i) for i in range(50)), maxsize=2)) == [i * i for i in range(50)]
     assert threads == {"physcap-producer"}
 
 
@@ -45,7 +45,7 @@ def test_background_producer_raises_the_workers_error() -> None:
 
     seen = []
     with pytest.raises(ValueError, match="bad frame 3"):
-        for item, _ in produce_in_background(range(10), work):
+        for item in in_background(work(i) for i in range(10)):
             seen.append(item)
     assert seen == [0, 1, 2]
 
@@ -58,7 +58,37 @@ def test_closing_early_stops_the_producer() -> None:
             produced.append(i)
             yield i
 
-    stream = produce_in_background(source(), lambda x: x, maxsize=2)
-    assert next(stream) == (0, 0)
+    stream = in_background(source(), maxsize=2)
+    assert next(stream) == 0
     stream.close()
     assert len(produced) < 10
+
+
+def test_closing_a_chain_from_its_end_stops_every_thread_and_closes_the_source() -> None:
+    produced, closed = [], []
+
+    def source():
+        try:
+            for i in range(10_000):
+                produced.append(i)
+                yield i
+        finally:
+            closed.append(True)
+
+    decoded = in_background(source(), maxsize=2, name="test-decoder")
+    stream = in_background((i * 2 for i in decoded), maxsize=2, name="test-cnn")
+    assert [next(stream), next(stream)] == [0, 2]
+    stream.close()
+    decoded.close()
+    assert closed == [True]
+    assert len(produced) < 12
+    assert not {"test-decoder", "test-cnn"} & {t.name for t in threading.enumerate()}
+
+
+def test_an_error_in_the_first_of_a_chain_reaches_the_consumer() -> None:
+    def source():
+        yield 1
+        raise OSError("decoder failed at frame 1")
+
+    with pytest.raises(OSError, match="frame 1"):
+        list(in_background(i for i in in_background(source())))
