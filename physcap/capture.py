@@ -27,7 +27,7 @@ from .body import DEFAULT_HEIGHT, DEFAULT_MASS
 from .calibration import Calibration, calibrate
 from .camera import Intrinsics, invert_transform
 from .contacts import ContactDetector
-from .detect import MediaPipePose, SameSubject, has_person
+from .detect import ConsistentSides, MediaPipePose, SameSubject, has_person
 from .errors import ConfigError, FormatError
 from .files import write_atomic
 from .kinematic_fit import KinematicFitter
@@ -254,6 +254,7 @@ class _Inputs:
         self.source = None
         self._frames: Iterator[Frame] | None = None
         self.subject = SameSubject()
+        self.sides = ConsistentSides()
         if spec.endswith(KEYPOINT_SUFFIX):
             recording = keypoint_file.load(Path(spec))
             self.fps, self.size, self.frame_count = recording.fps, recording.image_size, recording.n_frames
@@ -279,7 +280,7 @@ class _Inputs:
             name="physcap-cnn")
 
     def __iter__(self) -> Iterator[_Item]:
-        return ((frame, self.subject.select(keypoints), arrival, detected)
+        return ((frame, self.sides.correct(self.subject.select(keypoints)), arrival, detected)
                 for frame, keypoints, arrival, detected in self._items)
 
     def close(self) -> None:
@@ -496,6 +497,7 @@ def _report(inputs: _Inputs, options: CaptureOptions, calibration: Calibration, 
     return {
         "input": {**inputs.description, "frames": n, "fps": inputs.fps, "image_size": list(inputs.size),
                   "frames_without_person": track.no_person, "frames_of_another_person": inputs.subject.refused,
+                  "frames_with_sides_swapped_back": inputs.sides.corrected,
                   "frames_dropped_late": track.dropped},
         "subject": {"height_m": character.dims.height, "mass_kg": character.mass},
         "camera": {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "source": camera_source},

@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .errors import FormatError
 from .records import Keypoints
@@ -27,6 +28,20 @@ class KeypointSet:
             return self.names.index(keypoint)
         except ValueError:
             raise FormatError(f"keypoint set {self.name!r} has no keypoint {keypoint!r}") from None
+
+    def mirror(self) -> NDArray[np.intp]:
+        """For each keypoint, the index of its other-side counterpart (its own for the midline)."""
+        return np.array([self.index(_other_side(name)) for name in self.names])
+
+
+def _other_side(name: str) -> str:
+    for side, other in (("left", "right"), ("right", "left")):
+        if side in name:
+            return name.replace(side, other)
+    for side, other in (("l_", "r_"), ("r_", "l_")):
+        if name.startswith(side):
+            return other + name[len(side):]
+    return name
 
 
 _SIDES = (("left", "l"), ("right", "r"))

@@ -19,12 +19,13 @@ all coordinates 0), so every later stage and the keypoint file treat it uniforml
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Protocol
 
 import cv2
 import numpy as np
 
-from .conventions import MEDIAPIPE_33
+from .conventions import MEDIAPIPE_33, keypoint_set
 from .errors import ConfigError
 from .records import Frame, Keypoints
 
@@ -148,3 +149,77 @@ class SameSubject:
                 return no_person(keypoints.t, keypoints.convention, len(keypoints.confidence), keypoints.image_size)
         self._last = (keypoints.t, centre, size)
         return keypoints
+
+
+class ConsistentSides:
+    """Undoes the CNN's left/right swaps, which no body can make between two frames.
+
+    A monocular detector can take a person facing the camera for one facing away: it then
+    labels the left limbs right, and its 3D puts the face behind the hips. On the real
+    sports2d clip (a backlit man doing jumping jacks 8 m away) MediaPipe did so for 1 frame
+    and then for 6 frames in a row; Stage I turned the body 150 degrees and back within a
+    quarter of a second, its feet at 15-20 m/s. Per frame, the 2D keypoints are compared with
+    the last frame's as labelled and with left and right exchanged; when the exchanged labels
+    fit at least ``ratio`` times better, they are taken. The 3D keypoints are checked on their
+    own against the last frame's, as they are and with the sides exchanged and the depth
+    reflected about the hips (the 3D view of the same swap). A swap is undone only once the
+    sides have been consistent for ``settle`` seconds (on sports2d the first detection was a
+    swapped one, and following it swapped the next 30 frames); one held for ``accept_after``
+    seconds is taken as the detector's truth; after a gap of ``max_gap`` seconds without the
+    subject, the next frame starts afresh.
+    """
+
+    def __init__(self, ratio: float = 0.5, settle: float = 0.15, accept_after: float = 1.0,
+                 max_gap: float = 0.2) -> None:
+        if not (0.0 < ratio < 1.0 and 0.0 <= settle < accept_after and max_gap > 0.0):
+            raise ConfigError("side consistency: ratio must lie in (0, 1), settle in [0, accept_after), "
+                              "max_gap be positive")
+        self.ratio, self.settle, self.accept_after, self.max_gap = ratio, settle, accept_after, max_gap
+        self.corrected = 0  # frames with the 2D or the 3D sides exchanged back
+        self._last: Keypoints | None = None
+        self._state = {channel: {"consistent_since": -np.inf, "swapped_since": np.inf} for channel in ("2d", "3d")}
+
+    def correct(self, keypoints: Keypoints) -> Keypoints:
+        """``keypoints`` with each side consistent with the last frame's."""
+        if not has_person(keypoints):
+            return keypoints
+        last = self._last
+        self._last = keypoints
+        if last is None or keypoints.t - last.t > self.max_gap or last.convention != keypoints.convention:
+            for state in self._state.values():
+                state.update(consistent_since=keypoints.t, swapped_since=np.inf)
+            return keypoints
+        mirror = keypoint_set(keypoints.convention).mirror()
+        # Paired keypoints only, each as sure as its least sure pair member in either frame.
+        weight = np.minimum(np.minimum(keypoints.confidence, keypoints.confidence[mirror]), last.confidence)
+        weight[mirror == np.arange(len(mirror))] = 0.0
+        xy, positions, confidence = keypoints.image_xy, keypoints.positions, keypoints.confidence
+        if self._swap("2d", keypoints.t, weight, xy, xy[mirror], last.image_xy):
+            xy, confidence = xy[mirror], confidence[mirror]
+        centre = 0.0 if keypoints.root_relative else float(np.mean(positions[:, 2]))
+        reflected = positions[mirror] * (1.0, 1.0, -1.0) + (0.0, 0.0, 2.0 * centre)
+        last_centred = last.positions - last.positions.mean(axis=0)
+        if self._swap("3d", keypoints.t, weight, positions - positions.mean(axis=0),
+                      reflected - reflected.mean(axis=0), last_centred):
+            positions = reflected
+        if xy is keypoints.image_xy and positions is keypoints.positions:
+            return keypoints
+        self.corrected += 1
+        self._last = replace(keypoints, image_xy=xy, positions=positions, confidence=confidence)
+        return self._last
+
+    def _swap(self, channel: str, t: float, weight: np.ndarray, given: np.ndarray, exchanged: np.ndarray,
+              last: np.ndarray) -> bool:
+        as_given = float(weight @ np.linalg.norm(given - last, axis=1))
+        swapped = float(weight @ np.linalg.norm(exchanged - last, axis=1))
+        state = self._state[channel]
+        if not swapped < self.ratio * as_given:
+            state["swapped_since"] = np.inf
+            return False
+        state["swapped_since"] = min(state["swapped_since"], t)
+        if t - state["consistent_since"] < self.settle or t - state["swapped_since"] >= self.accept_after:
+            # Too little history to trust the last frames over this one, or a swap held too long
+            # to be the detector's mistake: the given sides start a new consistent run.
+            state.update(consistent_since=t, swapped_since=np.inf)
+            return False
+        return True

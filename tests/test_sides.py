@@ -1,0 +1,91 @@
+"""Left/right swaps of the detector undone (``physcap.detect.ConsistentSides``), on the shipped
+sample's keypoints (real CMU mocap seen by a virtual camera) with swaps put in."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from physcap import keypoint_file
+from physcap.conventions import keypoint_set
+from physcap.detect import ConsistentSides
+from physcap.errors import ConfigError
+from physcap.records import Keypoints
+
+SAMPLE = Path(__file__).resolve().parents[1] / "assets" / "samples" / "cmu_09_12_keypoints.npz"
+
+
+@pytest.fixture(scope="module")
+def frames() -> list[Keypoints]:
+    return list(keypoint_file.load(SAMPLE))
+
+
+def swapped(keypoints: Keypoints) -> Keypoints:
+    """What a detector gives when it takes the person for one facing the other way."""
+    mirror = keypoint_set(keypoints.convention).mirror()
+    return replace(keypoints, image_xy=keypoints.image_xy[mirror], confidence=keypoints.confidence[mirror],
+                   positions=keypoints.positions[mirror] * (1.0, 1.0, -1.0))
+
+
+def corrected(frames: list[Keypoints], sides: ConsistentSides) -> list[Keypoints]:
+    return [sides.correct(k) for k in frames]
+
+
+def same(a: Keypoints, b: Keypoints) -> bool:
+    return (np.allclose(a.image_xy, b.image_xy) and np.allclose(a.positions, b.positions)
+            and np.allclose(a.confidence, b.confidence))
+
+
+def test_a_clip_without_swaps_is_left_alone(frames: list[Keypoints]) -> None:
+    sides = ConsistentSides()
+    out = corrected(frames, sides)
+    assert sides.corrected == 0
+    assert all(o is k for o, k in zip(out, frames))
+
+
+def test_a_short_swap_is_undone(frames: list[Keypoints]) -> None:
+    given = [swapped(k) if 100 <= i < 106 else k for i, k in enumerate(frames)]
+    sides = ConsistentSides()
+    out = corrected(given, sides)
+    assert sides.corrected == 6
+    assert all(same(o, k) for o, k in zip(out, frames))
+
+
+def test_only_the_3d_swapped_is_undone_in_3d(frames: list[Keypoints]) -> None:
+    mirror = keypoint_set(frames[0].convention).mirror()
+    given = [replace(k, positions=k.positions[mirror] * (1.0, 1.0, -1.0)) if 200 <= i < 203 else k
+             for i, k in enumerate(frames)]
+    out = corrected(given, ConsistentSides())
+    assert all(same(o, k) for o, k in zip(out, frames))
+
+
+def test_swapped_first_frames_are_not_followed(frames: list[Keypoints]) -> None:
+    # The very first detection swapped: the frames after it must not be swapped to match it.
+    given = [swapped(frames[0]), *frames[1:]]
+    out = corrected(given, ConsistentSides())
+    assert all(o is k for o, k in zip(out[1:], frames[1:]))
+
+
+def test_a_swap_held_past_accept_after_is_taken_as_given(frames: list[Keypoints]) -> None:
+    given = [swapped(k) if i >= 100 else k for i, k in enumerate(frames)]
+    sides = ConsistentSides(accept_after=0.5)
+    out = corrected(given, sides)
+    fps = 30.0
+    assert sides.corrected == pytest.approx(0.5 * fps, abs=1)
+    assert all(o is k for o, k in zip(out[120:], given[120:]))
+
+
+def test_after_a_gap_the_next_frame_starts_afresh(frames: list[Keypoints]) -> None:
+    later = [replace(swapped(k), t=k.t + 1.0) for k in frames[101:110]]
+    out = corrected([*frames[:101], *later], ConsistentSides())
+    assert all(o is k for o, k in zip(out[101:], later))
+
+
+def test_bad_settings_are_refused() -> None:
+    with pytest.raises(ConfigError, match="ratio"):
+        ConsistentSides(ratio=1.5)
+    with pytest.raises(ConfigError, match="settle"):
+        ConsistentSides(settle=2.0, accept_after=1.0)
