@@ -354,7 +354,8 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
             track.support.append(physics_stage.support.height)
             track.valid.append(kinematic.valid)
             if preview is not None:
-                _preview_frame(preview, painter, character, intrinsics, T_camera_world, frame, kinematic.q, pose)
+                _preview_frame(preview, painter, character, intrinsics, T_camera_world, frame, kinematic.q, pose,
+                               physics_stage.support.height)
             if on_frame is not None:
                 on_frame(len(track.times), inputs.frame_count)
         _check_complete(spec, inputs, track)
@@ -449,7 +450,8 @@ def _open_streamer(options: CaptureOptions, skeleton):
 
 
 def _preview_frame(preview: PreviewWriter, painter: SkeletonPainter, character, intrinsics: Intrinsics,
-                   T_camera_world: FloatArray, frame: Frame | None, q_kin: FloatArray, pose) -> None:
+                   T_camera_world: FloatArray, frame: Frame | None, q_kin: FloatArray, pose,
+                   support_height: float) -> None:
     def pixels(q: FloatArray) -> tuple[FloatArray, FloatArray]:
         world = character.point_positions(q)
         camera = world @ T_camera_world[:3, :3].T + T_camera_world[:3, 3]
@@ -458,7 +460,7 @@ def _preview_frame(preview: PreviewWriter, painter: SkeletonPainter, character, 
     kinematic_px, _ = pixels(q_kin)
     physics_px, world = pixels(pose.q)
     image = frame.image if frame is not None else np.zeros((intrinsics.height, intrinsics.width, 3), np.uint8)
-    preview.write(image, painter, kinematic_px, physics_px, world, pose.contacts)
+    preview.write(image, painter, kinematic_px, physics_px, world, pose.contacts, support_height)
 
 
 def plausibility(character, qs: FloatArray, contacts: NDArray[np.bool_], fps: float,

@@ -48,9 +48,9 @@ class SkeletonPainter:
 
 
 def side_view(painter: SkeletonPainter, world_points: FloatArray, contacts: NDArray[np.bool_],
-              size: tuple[int, int], metres_across: float = 3.0) -> Image:
+              size: tuple[int, int], metres_across: float = 3.0, floor_height: float = 0.0) -> Image:
     """An orthographic view along the world y axis (x right, z up), centred on the pelvis,
-    with the floor line at z = 0."""
+    with the floor line at the support's height (world z) ``floor_height``."""
     width, height = size
     image = np.full((height, width, 3), 40, np.uint8)
     floor_row = int(height * 0.9)
@@ -58,7 +58,7 @@ def side_view(painter: SkeletonPainter, world_points: FloatArray, contacts: NDAr
     cv2.line(image, (0, floor_row), (width, floor_row), (120, 120, 120), 1)
     centre_x = world_points[0, 0]
     pixels = np.stack([(world_points[:, 0] - centre_x) * scale + width / 2,
-                       floor_row - world_points[:, 2] * scale], axis=1)
+                       floor_row - (world_points[:, 2] - floor_height) * scale], axis=1)
     painter.draw(image, pixels, _PHYSICS_BGR, contacts)
     return image
 
@@ -83,12 +83,13 @@ class PreviewWriter:
             raise ConfigError(f"cannot open a video writer for {self.path}")
 
     def write(self, image: Image, painter: SkeletonPainter, kinematic_px: FloatArray, physics_px: FloatArray,
-              world_points: FloatArray, contacts: NDArray[np.bool_]) -> None:
-        """One preview frame: input with both reprojected skeletons, and the side view."""
+              world_points: FloatArray, contacts: NDArray[np.bool_], floor_height: float = 0.0) -> None:
+        """One preview frame: input with both reprojected skeletons, and the side view on the
+        support at world height ``floor_height``."""
         left = cv2.resize(image, self.panel, interpolation=cv2.INTER_AREA)
         painter.draw(left, kinematic_px * self.scale, _KINEMATIC_BGR)
         painter.draw(left, physics_px * self.scale, _PHYSICS_BGR, contacts)
-        right = side_view(painter, world_points, contacts, self.panel)
+        right = side_view(painter, world_points, contacts, self.panel, floor_height=floor_height)
         self._writer.write(np.ascontiguousarray(np.hstack([left, right])))
 
     def close(self) -> None:

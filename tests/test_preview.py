@@ -10,7 +10,7 @@ import pytest
 
 from physcap.character import Character
 from physcap.errors import ConfigError
-from physcap.preview import PreviewWriter, SkeletonPainter, plot_contacts_and_forces
+from physcap.preview import PreviewWriter, SkeletonPainter, plot_contacts_and_forces, side_view
 
 
 def test_preview_video_has_both_panels(tmp_path: Path, character: Character) -> None:
@@ -28,6 +28,17 @@ def test_preview_video_has_both_panels(tmp_path: Path, character: Character) -> 
     assert ok and frame.shape == (360, 1280, 3)
     assert frame[:, :640].max() > 100 and frame[:, 640:].max() > 100  # a skeleton in each panel
     assert [p.name for p in tmp_path.iterdir()] == ["preview.mp4"]
+
+
+def test_side_view_stands_the_body_on_the_support(character: Character) -> None:
+    # After a step down (or up) the support is no longer at z = 0: the body on it must be
+    # drawn on the floor line, as on the floor before.
+    painter = SkeletonPainter(character)
+    points = character.point_positions(character.neutral_q())
+    on_floor = side_view(painter, points, np.ones(4, bool), (320, 360))
+    lowered = points - (0.0, 0.0, 1.5)
+    assert np.array_equal(side_view(painter, lowered, np.ones(4, bool), (320, 360), floor_height=-1.5), on_floor)
+    assert not np.array_equal(side_view(painter, lowered, np.ones(4, bool), (320, 360)), on_floor)
 
 
 def test_aborted_preview_leaves_nothing(tmp_path: Path) -> None:
