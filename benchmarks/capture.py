@@ -10,13 +10,15 @@ in one process:
 2. the whole pipeline (`physcap.capture.capture`, exporting USD): fps, the ratio to (1)
    (target >= 0.9; the ratio to the CNN's ceiling is printed beside it), resident memory over the clip (target: flat), Stage I vs final PNP and
    foot skating (targets: final PNP >= 98 %, skating <= 30 % of Stage I's);
-3. live mode (the file played at its frame rate as a camera would deliver it): median and p95
-   latency from a frame's arrival to its exported pose (target: median <= 40 ms).
+3. live mode (the file played at its frame rate as a camera would deliver it; one shorter
+   than 5 s is played in a loop): median and p95 latency from a frame's arrival to its
+   exported pose (target: median <= 40 ms).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import tempfile
 import time
@@ -31,6 +33,7 @@ from physcap.timing import in_background
 
 VIDEOS = Path(__file__).resolve().parents[2] / "shared" / "data" / "video"
 PAGE = os.sysconf("SC_PAGE_SIZE")
+LIVE_SECONDS = 5.0  # shorter videos are played in a loop for the live run
 
 
 def resident_mb() -> float:
@@ -62,8 +65,8 @@ def run(video: Path, live: bool, repeats: int) -> None:
             cnn_ahead_runs.append(cnn_alone(video, decode_ahead=True))
             report = capture(str(video), options, lambda done, total: memory.append(resident_mb())).report
             pipeline_runs.append(report["fps"])
-        live_report = capture(str(video), CaptureOptions(exports=(Path(folder) / "live.usda",), live=True)).report \
-            if live else None
+        live_report = capture(str(looped(video, Path(folder))),
+                              CaptureOptions(exports=(Path(folder) / "live.usda",), live=True)).report if live else None
     ratios = [p / c for p, c in zip(pipeline_runs, cnn_runs)]
     ratios_ahead = [p / c for p, c in zip(pipeline_runs, cnn_ahead_runs)]
     stage1, final = report["plausibility"]["stage1"], report["plausibility"]["final"]
@@ -88,18 +91,45 @@ def run(video: Path, live: bool, repeats: int) -> None:
         ("physics fallbacks", str(report["physics"]["fallback_frames"])),
     ]
     if live_report is not None and live_report["latency_ms"]["frames"] == 0:
-        rows.append(("live latency ms", f"no frame after the warm-up (the CNN kept "
-                                        f"{report['input']['frames'] - live_report['input']['frames_dropped_late']} "
-                                        f"of {report['input']['frames']}; dropped "
-                                        f"{live_report['input']['frames_dropped_late']} late frames)"))
+        kept, dropped = live_report["input"]["frames"], live_report["input"]["frames_dropped_late"]
+        rows.append(("live latency ms", f"no frame after the warm-up (the CNN kept {kept} of {kept + dropped}; "
+                                        f"dropped {dropped} late frames)"))
     elif live_report is not None:
         latency, after_cnn = live_report["latency_ms"], live_report["latency_after_cnn_ms"]
         rows.append(("live latency ms", f"arrival -> pose median {latency['median']:.1f}, p95 {latency['p95']:.1f} "
                                         f"over {latency['frames']} frames (target median <= 40); CNN done -> pose "
                                         f"median {after_cnn['median']:.1f}; dropped "
-                                        f"{live_report['input']['frames_dropped_late']} late frames"))
+                                        f"{live_report['input']['frames_dropped_late']} late frames; "
+                                        f"{live_report['input']['frames']} frames played live)"))
     for name, value in rows:
         print(f"  {name:<22} {value}")  # noqa: T201
+
+
+def looped(video: Path, folder: Path, seconds: float = LIVE_SECONDS) -> Path:
+    """``video``, or where it is shorter than ``seconds``, a copy of it played enough times in a
+    row (mp4v): a live source must outlast the calibration warm-up (pose2sim lasts 1.7 s at
+    60 fps, and the CNN keeps about 30 of its frames live, all of them in the 30-frame warm-up)."""
+    import cv2
+
+    reader = cv2.VideoCapture(str(video))
+    fps = reader.get(cv2.CAP_PROP_FPS)
+    size = (int(reader.get(cv2.CAP_PROP_FRAME_WIDTH)), int(reader.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+    plays = math.ceil(seconds * fps / reader.get(cv2.CAP_PROP_FRAME_COUNT))
+    reader.release()
+    if plays <= 1:
+        return video
+    out = folder / f"{video.stem}_x{plays}.mp4"
+    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+    for _ in range(plays):
+        reader = cv2.VideoCapture(str(video))
+        while True:
+            ok, image = reader.read()
+            if not ok:
+                break
+            writer.write(image)
+        reader.release()
+    writer.release()
+    return out
 
 
 def webcam_sized(video: Path, folder: Path, size: tuple[int, int] = (640, 480)) -> Path:
