@@ -155,71 +155,70 @@ class ConsistentSides:
     """Undoes the CNN's left/right swaps, which no body can make between two frames.
 
     A monocular detector can take a person facing the camera for one facing away: it then
-    labels the left limbs right, and its 3D puts the face behind the hips. On the real
-    sports2d clip (a backlit man doing jumping jacks 8 m away) MediaPipe did so for 1 frame
-    and then for 6 frames in a row; Stage I turned the body 150 degrees and back within a
-    quarter of a second, its feet at 15-20 m/s. Per frame, the 2D keypoints are compared with
-    the last frame's as labelled and with left and right exchanged; when the exchanged labels
-    fit at least ``ratio`` times better, they are taken. The 3D keypoints are checked on their
-    own against the last frame's, as they are and with the sides exchanged and the depth
-    reflected about the hips (the 3D view of the same swap). A swap is undone only once the
-    sides have been consistent for ``settle`` seconds (on sports2d the first detection was a
-    swapped one, and following it swapped the next 30 frames); one held for ``accept_after``
-    seconds is taken as the detector's truth; after a gap of ``max_gap`` seconds without the
-    subject, the next frame starts afresh.
+    labels the left limbs right in the image, and its 3D puts the face behind the hips. On the
+    real sports2d clip (a backlit man doing jumping jacks 8 m away) MediaPipe did so for 5
+    frames in a row (68-72); Stage I turned the body 150 degrees and back within a quarter of
+    a second. Per frame, the 2D keypoints are compared with the last frame's as labelled and
+    with left and right exchanged, and so are the 3D ones (the sides exchanged and the depth
+    reflected about the hips: the 3D view of the same swap); a frame is swapped back when both
+    fit at least ``ratio`` times better exchanged. One view alone is not enough: in the 640x480
+    version of sports2d, where the man is a third of the size, the 2D labels and the 3D
+    disagreed for 15 frames, and following either alone swapped 0.5-1.6 s. The frames where
+    the detector comes back are left as they are (sports2d frame 73: neither labelling fits
+    the last frame's). A swap is undone only once the sides have been consistent for
+    ``settle`` seconds (a first detection can be the swapped one), and one held for
+    ``accept_after`` seconds is taken as the detector's truth (the mistakes seen last 1-7
+    frames); after a gap of ``max_gap`` seconds without the subject, the next frame starts
+    afresh.
     """
 
-    def __init__(self, ratio: float = 0.5, settle: float = 0.15, accept_after: float = 1.0,
+    def __init__(self, ratio: float = 0.5, settle: float = 0.15, accept_after: float = 0.5,
                  max_gap: float = 0.2) -> None:
         if not (0.0 < ratio < 1.0 and 0.0 <= settle < accept_after and max_gap > 0.0):
             raise ConfigError("side consistency: ratio must lie in (0, 1), settle in [0, accept_after), "
                               "max_gap be positive")
         self.ratio, self.settle, self.accept_after, self.max_gap = ratio, settle, accept_after, max_gap
-        self.corrected = 0  # frames with the 2D or the 3D sides exchanged back
+        self.corrected = 0  # frames swapped back
         self._last: Keypoints | None = None
-        self._state = {channel: {"consistent_since": -np.inf, "swapped_since": np.inf} for channel in ("2d", "3d")}
+        self._consistent_since = -np.inf
+        self._swapped_since = np.inf
 
     def correct(self, keypoints: Keypoints) -> Keypoints:
-        """``keypoints`` with each side consistent with the last frame's."""
+        """``keypoints``, or their sides exchanged back when they swapped from the last frame's."""
         if not has_person(keypoints):
             return keypoints
-        last = self._last
+        last, t = self._last, keypoints.t
         self._last = keypoints
-        if last is None or keypoints.t - last.t > self.max_gap or last.convention != keypoints.convention:
-            for state in self._state.values():
-                state.update(consistent_since=keypoints.t, swapped_since=np.inf)
+        if last is None or t - last.t > self.max_gap or last.convention != keypoints.convention:
+            self._consistent_since, self._swapped_since = t, np.inf
             return keypoints
         mirror = keypoint_set(keypoints.convention).mirror()
         # Paired keypoints only, each as sure as its least sure pair member in either frame.
         weight = np.minimum(np.minimum(keypoints.confidence, keypoints.confidence[mirror]), last.confidence)
         weight[mirror == np.arange(len(mirror))] = 0.0
-        xy, positions, confidence = keypoints.image_xy, keypoints.positions, keypoints.confidence
-        if self._swap("2d", keypoints.t, weight, xy, xy[mirror], last.image_xy):
-            xy, confidence = xy[mirror], confidence[mirror]
-        centre = 0.0 if keypoints.root_relative else float(np.mean(positions[:, 2]))
-        reflected = positions[mirror] * (1.0, 1.0, -1.0) + (0.0, 0.0, 2.0 * centre)
-        last_centred = last.positions - last.positions.mean(axis=0)
-        if self._swap("3d", keypoints.t, weight, positions - positions.mean(axis=0),
-                      reflected - reflected.mean(axis=0), last_centred):
-            positions = reflected
-        if xy is keypoints.image_xy and positions is keypoints.positions:
-            return keypoints
-        self.corrected += 1
-        self._last = replace(keypoints, image_xy=xy, positions=positions, confidence=confidence)
-        return self._last
+        centre = 0.0 if keypoints.root_relative else float(np.mean(keypoints.positions[:, 2]))
+        reflected = keypoints.positions[mirror] * (1.0, 1.0, -1.0) + (0.0, 0.0, 2.0 * centre)
 
-    def _swap(self, channel: str, t: float, weight: np.ndarray, given: np.ndarray, exchanged: np.ndarray,
-              last: np.ndarray) -> bool:
-        as_given = float(weight @ np.linalg.norm(given - last, axis=1))
-        swapped = float(weight @ np.linalg.norm(exchanged - last, axis=1))
-        state = self._state[channel]
-        if not swapped < self.ratio * as_given:
-            state["swapped_since"] = np.inf
-            return False
-        state["swapped_since"] = min(state["swapped_since"], t)
-        if t - state["consistent_since"] < self.settle or t - state["swapped_since"] >= self.accept_after:
+        def centred(points: np.ndarray) -> np.ndarray:
+            return points - points.mean(axis=0)
+
+        views = (self._fits_better(weight, keypoints.image_xy[mirror], keypoints.image_xy, last.image_xy),
+                 self._fits_better(weight, centred(reflected), centred(keypoints.positions), centred(last.positions)))
+        if not all(views):
+            self._swapped_since = np.inf
+            return keypoints
+        self._swapped_since = min(self._swapped_since, t)
+        if t - self._consistent_since < self.settle or t - self._swapped_since >= self.accept_after:
             # Too little history to trust the last frames over this one, or a swap held too long
             # to be the detector's mistake: the given sides start a new consistent run.
-            state.update(consistent_since=t, swapped_since=np.inf)
-            return False
-        return True
+            self._consistent_since, self._swapped_since = t, np.inf
+            return keypoints
+        self.corrected += 1
+        self._last = replace(keypoints, image_xy=keypoints.image_xy[mirror], positions=reflected,
+                             confidence=keypoints.confidence[mirror])
+        return self._last
+
+    def _fits_better(self, weight: np.ndarray, exchanged: np.ndarray, given: np.ndarray, last: np.ndarray) -> bool:
+        """Whether ``exchanged`` is at least ``ratio`` times nearer ``last`` than ``given`` is."""
+        return float(weight @ np.linalg.norm(exchanged - last, axis=1)) < \
+            self.ratio * float(weight @ np.linalg.norm(given - last, axis=1))

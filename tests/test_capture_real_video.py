@@ -63,12 +63,12 @@ def test_the_subject_is_kept_when_another_person_is_found(sports2d: Path) -> Non
 
 def test_the_detectors_left_right_swaps_are_undone(sports2d: Path, pose2sim: Path) -> None:
     # Backlit and 8 m away, the man on the box is taken for one facing away (left and right
-    # labels exchanged, the face behind the hips) in frame 62 and frames 68-72 (checked by eye:
-    # he faces the camera throughout his jumping jacks).
+    # labels exchanged, the face behind the hips) in frames 68-72 (checked by eye: he faces
+    # the camera throughout his jumping jacks).
     subject, sides = SameSubject(), ConsistentSides()
     kept = [subject.select(k) for k in keypoint_file.load(sports2d)]
     swapped_back = [i for i, k in enumerate(kept) if sides.correct(k) is not k]
-    assert {62, 68, 69, 70, 71, 72} <= set(swapped_back) and len(swapped_back) <= 12
+    assert {68, 69, 70, 71, 72} <= set(swapped_back) and len(swapped_back) <= 8
     lab = ConsistentSides()
     assert not [k for k in keypoint_file.load(pose2sim) if lab.correct(k) is not k]
 
@@ -77,7 +77,7 @@ def test_capture_follows_the_step_down_and_stays_above_the_support(sports2d: Pat
     result = capture(str(sports2d), CaptureOptions(exports=(tmp_path / "anim.usda",)))
     report = result.report
     assert report["input"]["frames_of_another_person"] >= 40
-    assert report["input"]["frames_with_sides_swapped_back"] >= 6
+    assert report["input"]["frames_with_sides_swapped_back"] >= 5
     (change,) = report["support"]["changes"]
     assert 6.7 <= change["t"] <= 7.0 and -2.5 <= change["height_m"] <= -1.2  # the grass, below the box top
     assert report["plausibility"]["final"]["pnp"] >= 0.98

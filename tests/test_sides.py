@@ -54,12 +54,14 @@ def test_a_short_swap_is_undone(frames: list[Keypoints]) -> None:
     assert all(same(o, k) for o, k in zip(out, frames))
 
 
-def test_only_the_3d_swapped_is_undone_in_3d(frames: list[Keypoints]) -> None:
+def test_a_swap_seen_in_one_view_only_is_left_alone(frames: list[Keypoints]) -> None:
+    # A detector whose 2D labels and 3D disagree gives no ground to prefer either.
     mirror = keypoint_set(frames[0].convention).mirror()
     given = [replace(k, positions=k.positions[mirror] * (1.0, 1.0, -1.0)) if 200 <= i < 203 else k
              for i, k in enumerate(frames)]
-    out = corrected(given, ConsistentSides())
-    assert all(same(o, k) for o, k in zip(out, frames))
+    sides = ConsistentSides()
+    out = corrected(given, sides)
+    assert sides.corrected == 0 and all(o is k for o, k in zip(out, given))
 
 
 def test_swapped_first_frames_are_not_followed(frames: list[Keypoints]) -> None:
