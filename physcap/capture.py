@@ -271,9 +271,12 @@ class _Inputs:
         self.detect = Timed("detect", self.detector.process)
         # A file is decoded a frame or two ahead of the CNN, in a thread of its own: decoding
         # costs 3-19 ms a frame on the shared videos, which would otherwise add to the CNN's time
-        # in one thread. A webcam is read only when the CNN is ready: frames read ahead would
-        # wait in the queue and arrive late.
-        self._frames = iter(self.source) if webcam else in_background(self.source, maxsize=2, name="physcap-decoder")
+        # in one thread. Live, frames are read only when the CNN is ready, as from a camera:
+        # decoding ahead competes with the CNN and the rest for the 2 cores, and every frame is
+        # decoded, kept or not (measured on sports2d played live: arrival -> pose median
+        # 48.8 ms decoding ahead, 31.8-33.6 ms without).
+        live = options.live or webcam
+        self._frames = iter(self.source) if live else in_background(self.source, maxsize=2, name="physcap-decoder")
         timed = _paced(self._frames, self.fps, track) if options.live and not webcam else _arrivals(self._frames)
         self._items = in_background(
             ((frame, self.detect(frame), arrival, time.perf_counter()) for frame, arrival in timed),

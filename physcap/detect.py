@@ -51,6 +51,15 @@ def no_person(t: float, convention: str, n_keypoints: int, image_size: tuple[int
     return Keypoints(t, convention, zeros[:, :2], zeros, zeros[:, 0], image_size, True)
 
 
+def _downscale(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """``image`` resized down to ``size`` (width, height): halved by 2x2 averaging while that
+    stays at least as large, then interpolated. INTER_AREA straight to the size costs 4-8 ms
+    a frame on the shared videos, this 0.6-1.2 ms (its keypoints differ by a median 0.5-0.9 px)."""
+    while image.shape[1] >= 2 * size[0] and image.shape[0] >= 2 * size[1]:
+        image = cv2.resize(image, (image.shape[1] // 2, image.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    return cv2.resize(image, size, interpolation=cv2.INTER_LINEAR)
+
+
 class MediaPipePose:
     """MediaPipe BlazePose GHUM 3D (full) in video mode; frames must come in order.
 
@@ -82,8 +91,7 @@ class MediaPipePose:
         height, width = frame.image.shape[:2]
         image = frame.image
         if self.max_width is not None and width > self.max_width:
-            scaled = (self.max_width, max(1, round(height * self.max_width / width)))
-            image = cv2.resize(image, scaled, interpolation=cv2.INTER_AREA)
+            image = _downscale(image, (self.max_width, max(1, round(height * self.max_width / width))))
         result = self._pose.process(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
         n = len(MEDIAPIPE_33.names)
         if result.pose_landmarks is None or result.pose_world_landmarks is None:

@@ -53,11 +53,13 @@ def test_floor_of_a_high_camera_looking_down(pose2sim: Path) -> None:
 
 def test_the_subject_is_kept_when_another_person_is_found(sports2d: Path) -> None:
     # The man on the box is hidden as he jumps down (from frame 159); MediaPipe then tracks a
-    # woman walking across the grass (frames 160-200) until he reappears on the grass (202).
+    # woman walking across the grass (frames 160-200) and out of the picture, until it finds
+    # him on the grass (he is back from frame 202; MediaPipe lets the woman go 1-5 frames
+    # later, depending on how the frames were downscaled).
     subject = SameSubject()
     kept = np.array([has_person(subject.select(k)) for k in keypoint_file.load(sports2d)])
     assert not kept[160:201].any()
-    assert kept[20:159].all() and kept[205:225].all()
+    assert kept[20:159].all() and kept[207:225].all()
     assert 40 <= subject.refused <= 50
 
 
