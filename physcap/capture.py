@@ -1,8 +1,8 @@
 """The real-time capture pipeline: frames (or recorded keypoints) to exported animation.
 
-Per frame: Stage I (CNN in a background thread, overlapped with everything else on the
-second core; then the kinematic fit), Stage II (contacts), Stage III (physics), optional
-retargeting, the UDP stream and the preview. Memory stays bounded: frames are dropped as
+Per frame: Stage I (a file decoded ahead in one background thread, the CNN in another,
+overlapped with everything else on the second core; then the kinematic fit), Stage II
+(contacts), Stage III (physics), optional retargeting, the UDP stream and the preview. Memory stays bounded: frames are dropped as
 soon as they are processed; per frame only the 43 coordinates and the contact data are
 kept, for the exported clip and the report.
 """
