@@ -2,9 +2,9 @@
 
 Per frame: Stage I (a file decoded ahead in one background thread, the CNN in another,
 overlapped with everything else on the second core; then the kinematic fit), Stage II
-(contacts), Stage III (physics), optional retargeting, the UDP stream and the preview. Memory stays bounded: frames are dropped as
-soon as they are processed; per frame only the 43 coordinates and the contact data are
-kept, for the exported clip and the report.
+(contacts), Stage III (physics), optional retargeting, the UDP stream and the preview.
+Memory stays bounded: frames are dropped as soon as they are processed; per frame only the
+43 coordinates and the contact data are kept, for the exported clip and the report.
 """
 
 from __future__ import annotations
@@ -273,8 +273,8 @@ class _Inputs:
         # costs 3-19 ms a frame on the shared videos, which would otherwise add to the CNN's time
         # in one thread. Live, frames are read only when the CNN is ready, as from a camera:
         # decoding ahead competes with the CNN and the rest for the 2 cores, and every frame is
-        # decoded, kept or not (measured on sports2d played live: arrival -> pose median
-        # 48.8 ms decoding ahead, 31.8-33.6 ms without).
+        # decoded, kept or not (sports2d played live, three runs each: arrival -> pose median
+        # 41-47 ms decoding ahead, 36-40 ms without).
         live = options.live or webcam
         self._frames = iter(self.source) if live else in_background(self.source, maxsize=2, name="physcap-decoder")
         timed = _paced(self._frames, self.fps, track) if options.live and not webcam else _arrivals(self._frames)
