@@ -8,8 +8,9 @@ in one process:
 1. the CNN alone (decode + MediaPipe in one loop) over every frame: its fps; and the CNN fed
    by a decoder thread, as the pipeline feeds it: the CNN's own ceiling;
 2. the whole pipeline (`physcap.capture.capture`, exporting USD): fps, the ratio to (1)
-   (target >= 0.9; the ratio to the CNN's ceiling is printed beside it), resident memory over the clip (target: flat), Stage I vs final PNP and
-   foot skating (targets: final PNP >= 98 %, skating <= 30 % of Stage I's);
+   (target >= 0.9; the ratio to the CNN's ceiling is printed beside it), resident memory
+   over the clip (target: flat), Stage I vs final PNP and foot skating (targets: final PNP
+   >= 98 %, skating <= 30 % of Stage I's);
 3. live mode (the file played at its frame rate as a camera would deliver it; one shorter
    than 5 s is played in a loop): median and p95 latency from a frame's arrival to its
    exported pose (target: median <= 40 ms).
@@ -22,6 +23,7 @@ import math
 import os
 import tempfile
 import time
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -107,49 +109,45 @@ def run(video: Path, live: bool, repeats: int) -> None:
 
 def looped(video: Path, folder: Path, seconds: float = LIVE_SECONDS) -> Path:
     """``video``, or where it is shorter than ``seconds``, a copy of it played enough times in a
-    row (mp4v): a live source must outlast the calibration warm-up (pose2sim lasts 1.7 s at
-    60 fps, and the CNN keeps about 30 of its frames live, all of them in the 30-frame warm-up)."""
-    import cv2
-
-    reader = cv2.VideoCapture(str(video))
-    fps = reader.get(cv2.CAP_PROP_FPS)
-    size = (int(reader.get(cv2.CAP_PROP_FRAME_WIDTH)), int(reader.get(cv2.CAP_PROP_FRAME_HEIGHT)))
-    plays = math.ceil(seconds * fps / reader.get(cv2.CAP_PROP_FRAME_COUNT))
-    reader.release()
+    row: a live source must outlast the calibration warm-up (pose2sim lasts 1.7 s at 60 fps,
+    and the CNN keeps about 30 of its frames live, all of them in the 30-frame warm-up)."""
+    with open_source(video) as source:
+        fps, size, count = source.fps, source.size, source.frame_count or 1
+    plays = math.ceil(seconds * fps / count)
     if plays <= 1:
         return video
     out = folder / f"{video.stem}_x{plays}.mp4"
-    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
-    for _ in range(plays):
-        reader = cv2.VideoCapture(str(video))
-        while True:
-            ok, image = reader.read()
-            if not ok:
-                break
-            writer.write(image)
-        reader.release()
-    writer.release()
+    write_video(out, fps, size, played(video, plays))
     return out
+
+
+def played(video: Path, plays: int) -> Iterator[np.ndarray]:
+    """The video's images, ``plays`` times over."""
+    for _ in range(plays):
+        with open_source(video) as source:
+            yield from (frame.image for frame in source)
 
 
 def webcam_sized(video: Path, folder: Path, size: tuple[int, int] = (640, 480)) -> Path:
-    """The video's left part at the aspect ratio of ``size``, resized to it (mp4v)."""
+    """The video's left part at the aspect ratio of ``size``, resized to it."""
     import cv2
 
-    reader = cv2.VideoCapture(str(video))
-    fps = reader.get(cv2.CAP_PROP_FPS)
-    height = int(reader.get(cv2.CAP_PROP_FRAME_HEIGHT))
-    width = min(int(reader.get(cv2.CAP_PROP_FRAME_WIDTH)), round(height * size[0] / size[1]))
-    out = folder / f"{video.stem}_{size[0]}x{size[1]}.mp4"
-    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
-    while True:
-        ok, image = reader.read()
-        if not ok:
-            break
-        writer.write(cv2.resize(image[:, :width], size, interpolation=cv2.INTER_AREA))
-    reader.release()
-    writer.release()
+    with open_source(video) as source:
+        width = min(source.size[0], round(source.size[1] * size[0] / size[1]))
+        out = folder / f"{video.stem}_{size[0]}x{size[1]}.mp4"
+        write_video(out, source.fps, size,
+                    (cv2.resize(frame.image[:, :width], size, interpolation=cv2.INTER_AREA) for frame in source))
     return out
+
+
+def write_video(path: Path, fps: float, size: tuple[int, int], images: Iterable[np.ndarray]) -> None:
+    """``images`` (BGR, ``size`` = (width, height)) as an mp4v video at ``fps``."""
+    import cv2
+
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+    for image in images:
+        writer.write(image)
+    writer.release()
 
 
 def main() -> None:
