@@ -5,6 +5,7 @@ Code never indexes keypoints by literal numbers: it looks names up here.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -29,12 +30,9 @@ class KeypointSet:
         except ValueError:
             raise FormatError(f"keypoint set {self.name!r} has no keypoint {keypoint!r}") from None
 
-    def mirror(self) -> NDArray[np.intp]:
-        """For each keypoint, the index of its other-side counterpart (its own for the midline)."""
-        return np.array([self.index(_other_side(name)) for name in self.names])
 
-
-def _other_side(name: str) -> str:
+def other_side(name: str) -> str:
+    """The name of a keypoint's or point's other-side counterpart (``name`` for the midline)."""
     for side, other in (("left", "right"), ("right", "left")):
         if side in name:
             return name.replace(side, other)
@@ -77,6 +75,16 @@ _PHYSCAP_NAMES = (
 PHYSCAP_POINTS = KeypointSet(name="physcap", names=_PHYSCAP_NAMES, points={n: n for n in _PHYSCAP_NAMES})
 
 SETS: dict[str, KeypointSet] = {s.name: s for s in (MEDIAPIPE_33, PHYSCAP_POINTS)}
+
+
+@functools.cache
+def mirror_indices(name: str) -> NDArray[np.intp]:
+    """For each keypoint of the set registered under ``name``, the index of its other-side
+    counterpart (its own for the midline); read-only, built once per set."""
+    keypoints = keypoint_set(name)
+    indices = np.array([keypoints.index(other_side(n)) for n in keypoints.names])
+    indices.setflags(write=False)
+    return indices
 
 
 def keypoint_set(name: str) -> KeypointSet:

@@ -25,7 +25,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from .conventions import MEDIAPIPE_33, keypoint_set
+from .conventions import MEDIAPIPE_33, mirror_indices
 from .errors import ConfigError
 from .records import Frame, Keypoints
 
@@ -200,7 +200,7 @@ class ConsistentSides:
         if last is None or t - last.t > self.max_gap or last.convention != keypoints.convention:
             self._consistent_since, self._swapped_since = t, np.inf
             return keypoints
-        mirror = keypoint_set(keypoints.convention).mirror()
+        mirror = mirror_indices(keypoints.convention)
         # Paired keypoints only, each as sure as its least sure pair member in either frame.
         weight = np.minimum(np.minimum(keypoints.confidence, keypoints.confidence[mirror]), last.confidence)
         weight[mirror == np.arange(len(mirror))] = 0.0

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from physcap import keypoint_file
-from physcap.conventions import keypoint_set
+from physcap.conventions import mirror_indices
 from physcap.detect import ConsistentSides
 from physcap.errors import ConfigError
 from physcap.records import Keypoints
@@ -25,7 +25,7 @@ def frames() -> list[Keypoints]:
 
 def swapped(keypoints: Keypoints) -> Keypoints:
     """What a detector gives when it takes the person for one facing the other way."""
-    mirror = keypoint_set(keypoints.convention).mirror()
+    mirror = mirror_indices(keypoints.convention)
     return replace(keypoints, image_xy=keypoints.image_xy[mirror], confidence=keypoints.confidence[mirror],
                    positions=keypoints.positions[mirror] * (1.0, 1.0, -1.0))
 
@@ -56,7 +56,7 @@ def test_a_short_swap_is_undone(frames: list[Keypoints]) -> None:
 
 def test_a_swap_seen_in_one_view_only_is_left_alone(frames: list[Keypoints]) -> None:
     # A detector whose 2D labels and 3D disagree gives no ground to prefer either.
-    mirror = keypoint_set(frames[0].convention).mirror()
+    mirror = mirror_indices(frames[0].convention)
     given = [replace(k, positions=k.positions[mirror] * (1.0, 1.0, -1.0)) if 200 <= i < 203 else k
              for i, k in enumerate(frames)]
     sides = ConsistentSides()
