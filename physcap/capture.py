@@ -114,9 +114,9 @@ class _Physics:
     has yet to follow a step down); Stage III's own state is left as its fallback set it.
     """
 
-    def __init__(self, character, fps: float, lost_after: float = 0.1) -> None:
+    def __init__(self, character, fps: float, camera_position: FloatArray, lost_after: float = 0.1) -> None:
         self.character = character
-        self.stage = PhysicsOptimiser(character, fps)
+        self.stage = PhysicsOptimiser(character, fps, camera_position=camera_position)
         self.support = SupportHeight(fps)
         self.lost_after = lost_after
         self.report = PhysicsReport()  # over the whole run, across restarts
@@ -320,7 +320,7 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
         torch.set_num_threads(1)
         fitter = Timed("fit", KinematicFitter(character, intrinsics, calibration.T_world_camera, inputs.fps).process)
         contacts = Timed("contacts", ContactDetector().process)
-        physics_stage = _Physics(character, inputs.fps)
+        physics_stage = _Physics(character, inputs.fps, calibration.T_world_camera[:3, 3])
         physics = Timed("physics", physics_stage.process)
         retarget = _retargeter(options, inputs.fps)
         output_skeleton = character.skeleton if retarget is None else retarget.target.rig.skeleton

@@ -289,7 +289,7 @@ def run_clip(clip: BenchClip, contact_source: ContactSource = network_contacts,
     """Stage III over one prepared clip and the metrics of its input and output."""
     character = clip.character
     contacts = list(contact_source(clip))
-    optimiser = PhysicsOptimiser(character, BENCH_FPS, config)
+    optimiser = PhysicsOptimiser(character, BENCH_FPS, config, camera_position=clip.camera.position)
     start = time.perf_counter()
     outputs = [optimiser.process(pose, state) for pose, state in zip(clip.inputs, contacts)]
     elapsed = time.perf_counter() - start

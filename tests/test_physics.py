@@ -50,6 +50,8 @@ def test_bad_settings_are_refused(character: Character) -> None:
         PhysicsConfig(joint_kp=-1.0)
     with pytest.raises(ConfigError, match="step"):
         PhysicsConfig(step=0.0)
+    with pytest.raises(ConfigError, match="release_depth_factor must be at least 1"):
+        PhysicsConfig(release_depth_factor=0.5)
     with pytest.raises(ConfigError, match="frame rate"):
         PhysicsOptimiser(character, 0.0)
 
@@ -198,13 +200,45 @@ def test_flagged_foot_left_far_behind_by_the_input_is_let_go(character: Characte
     assert np.all(lag < optimiser.config.release_distance + 0.05)  # it follows instead of being held
 
 
+def foot_speeds(character: Character, out: list) -> np.ndarray:
+    feet = np.array([character.contact_points(o.q)[:, :2] for o in out])
+    return np.linalg.norm(np.diff(feet, axis=0), axis=-1) * 25.0
+
+
+def test_flagged_feet_are_held_while_the_input_swings_along_the_line_of_sight(character: Character) -> None:
+    # How a monocular Stage I errs: the whole body shifts in depth (here +-0.2 m at 1.5 Hz
+    # along x, the line of sight of a camera 6 m away on the -x side).
+    q0 = character.neutral_q()
+    swing = [q0 + np.r_[0.2 * np.sin(2 * np.pi * 1.5 * f / 25), np.zeros(42)] for f in range(50)]
+    along = np.array([-6.0, 0.0, 1.5])
+    across = np.array([0.0, -6.0, 1.5])  # the same motion seen side on is a real one
+    held, unknown, seen = (run(PhysicsOptimiser(character, 25.0, camera_position=camera), swing, MOVING_CONTACT)
+                           for camera in (along, None, across))
+    assert all(o.status == "ok" for o in held)
+    assert foot_speeds(character, held)[10:].mean() < 0.5 * foot_speeds(character, unknown)[10:].mean()
+    np.testing.assert_allclose(foot_speeds(character, seen), foot_speeds(character, unknown), atol=1e-9)
+
+
+def test_flagged_foot_the_input_has_settled_away_from_is_let_go(character: Character) -> None:
+    # Stage I's feet jump 0.3 m along the line of sight and stay there: held while the input
+    # moves, followed once it has been still for the motion window.
+    q0 = character.neutral_q()
+    step = [q0 + np.r_[0.3 if f >= 10 else 0.0, np.zeros(42)] for f in range(40)]
+    optimiser = PhysicsOptimiser(character, 25.0, camera_position=np.array([-6.0, 0.0, 1.5]))
+    out = run(optimiser, step, MOVING_CONTACT)
+    start, target = character.contact_points(q0)[:, 0], character.contact_points(step[-1])[:, 0]
+    window = round(optimiser.config.motion_window * 25.0)
+    assert np.all(np.abs(character.contact_points(out[10 + window - 1].q)[:, 0] - start) < 0.05)
+    assert np.all(np.abs(character.contact_points(out[-1].q)[:, 0] - target) < 0.05)
+
+
 def test_feet_below_the_floor_are_brought_back_up(character: Character) -> None:
     q_sunk = character.neutral_q()
     q_sunk[2] -= 0.03
     optimiser = PhysicsOptimiser(character, 25.0)
     out = run(optimiser, [q_sunk] * 10, ALL_CONTACT)
     depth = [-character.contact_points(o.q)[:, 2].min() for o in out]
-    assert depth[0] < 0.03 * 0.5**3  # recovery: half the depth per step
+    assert depth[0] < 1e-3  # within the PNP tolerance after the first frame
     assert depth[-1] < 1e-4
     assert all(o.status == "ok" for o in out)
 
