@@ -14,7 +14,8 @@ For each BVH clip:
 3. contact flags from a pluggable ``ContactSource``; the default, ``network_contacts``, is
    Stage II's network (``ContactDetector``, frame by frame as live) on that 2D, re-laid as
    MediaPipe-33 keypoints.
-4. Stage III (``PhysicsOptimiser``), timed on its own.
+4. Stage III (``PhysicsOptimiser``, given the virtual camera's position as the capture gives
+   it the real one), timed on its own.
 5. the metrics of the input and of the output against the ground truth, side by side.
 """
 
