@@ -120,6 +120,13 @@ def smoothed_velocity(positions: FloatArray, fps: float, window_s: float) -> Flo
     return savgol_filter(positions, window, min(2, window - 1), deriv=1, delta=1.0 / fps, axis=0)
 
 
+def runs(flags: BoolArray) -> list[tuple[int, int, bool]]:
+    """The runs of equal values in ``flags`` (F,): ``(start, end, value)``, ``end`` exclusive."""
+    edges = np.flatnonzero(np.diff(flags.astype(np.int8))) + 1
+    bounds = np.concatenate(([0], edges, [flags.size]))
+    return [(int(start), int(end), bool(flags[start])) for start, end in zip(bounds[:-1], bounds[1:])]
+
+
 def keep_long_runs(flags: BoolArray, min_true: int, min_false: int) -> BoolArray:
     """``flags`` (F, ...) with True runs shorter than ``min_true`` frames cleared, then False
     runs shorter than ``min_false`` frames between True runs filled."""
@@ -129,14 +136,11 @@ def keep_long_runs(flags: BoolArray, min_true: int, min_false: int) -> BoolArray
         if min_len <= 1:
             continue
         for column in flat.T:
-            edges = np.flatnonzero(np.diff(column.astype(np.int8))) + 1
-            starts = np.concatenate(([0], edges))
-            ends = np.concatenate((edges, [column.size]))
-            for start, end in zip(starts, ends):
+            for start, end, run_value in runs(column):
                 # A short True run is dropped even at the clip's ends (it may be an edge
                 # artefact of the speed fit); a short False run only between two True runs.
                 between = start > 0 and end < column.size
-                if column[start] == value and end - start < min_len and (value or between):
+                if run_value == value and end - start < min_len and (value or between):
                     column[start:end] = not value
     return out
 
@@ -181,10 +185,8 @@ def _grow_anchored(
     run's end point, and whose height stays within ``ANCHOR_RISE`` above it, while the ``speed``
     (F,) keeps rising away from the run (the foot landing or taking off)."""
     grown = core.copy()
-    edges = np.flatnonzero(np.diff(core.astype(np.int8))) + 1
-    bounds = np.concatenate(([0], edges, [core.size]))
-    for start, end in zip(bounds[:-1], bounds[1:]):
-        if not core[start] or (speed[start:end].min() >= TOUCHDOWN_SPEED and not stops[start:end].any()):
+    for start, end, in_core in runs(core):
+        if not in_core or (speed[start:end].min() >= TOUCHDOWN_SPEED and not stops[start:end].any()):
             continue
         for anchor, step, stop in ((start, -1, -1), (end - 1, 1, core.size)):
             t = anchor + step
@@ -227,10 +229,8 @@ def label_stationary(root: np.ndarray, points: np.ndarray, contacts: np.ndarray,
     for side in (slice(0, 2), slice(2, 4)):
         on_floor = contacts[:, side].any(axis=1)
         anchor = points[:, side, :2].mean(axis=1)
-        edges = np.flatnonzero(np.diff(on_floor.astype(np.int8))) + 1
-        bounds = np.concatenate(([0], edges, [n_frames]))
-        for start, end in zip(bounds[:-1], bounds[1:]):
-            if on_floor[start]:
+        for start, end, planted in runs(on_floor):
+            if planted:
                 continue
             if start == 0 or end == n_frames:  # lift-off or landing unseen: judged by the root
                 moving[start:end] |= speed[start:end] >= STATIONARY_SPEED
