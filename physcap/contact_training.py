@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from torch import nn
 
 from .contact_data import INPUT_POINTS, MIRROR, View, load_views
-from .contacts import N_FEATURES, WINDOW, ContactNet, causal_windows, predict_sequence, window_features
+from .contacts import MIRRORED_STATES, N_FEATURES, WINDOW, ContactNet, causal_windows, predict_sequence, window_features
 from .errors import ConfigError
 from .files import write_atomic
 from .records import STATE_NAMES
@@ -41,7 +41,6 @@ TOLERANCES = (0, 1, 2)  # frames either side of a label change left out of the s
 # An F1 on fewer scored positive frames is not reported as a score: one stance is 5-15 frames,
 # so a single late or missed stance would move it by more than 0.05.
 MIN_POSITIVES = 100
-_MIRROR_LABELS = [STATE_NAMES.index(n) for n in ("r_heel", "r_forefoot", "l_heel", "l_forefoot", "stationary")]
 _CONTACT_KEYPOINTS = [INPUT_POINTS.index(p) for p in ("l_heel", "l_toe_tip", "r_heel", "r_toe_tip")]
 _FEET = [INPUT_POINTS.index(p) for p in INPUT_POINTS if p[2:] in ("ankle", "heel", "toe_tip")]
 _HIPS = [INPUT_POINTS.index(p) for p in ("l_hip", "r_hip")]
@@ -89,7 +88,7 @@ class _Samples:
         flipped[..., 0] = self.width[index[mirror], None, None] - flipped[..., 0]
         xy[mirror] = flipped
         confidence[mirror] = confidence[mirror][:, :, list(MIRROR)]
-        labels[mirror] = labels[mirror][:, _MIRROR_LABELS]
+        labels[mirror] = labels[mirror][:, MIRRORED_STATES]
         features = window_features(xy, confidence, self.times[window])
         return torch.from_numpy(features), torch.from_numpy(labels)
 
@@ -141,7 +140,10 @@ def train(
 
 def calibrate_thresholds(model: ContactNet, views: list[View]) -> FloatArray:
     """Per-flag decision thresholds with the best F1 on ``views`` (frames next to a label change
-    left out), folded into the output biases so that 0.5 is the decision everywhere; returns them."""
+    left out), folded into the output biases; returns them. The network's output averages a
+    flag's logit with its mirror twin's (``window_probabilities``), so a flag and its twin
+    decide at one threshold, the logit mean of theirs (``effective_thresholds``), and 0.5
+    decides everywhere."""
     probabilities = np.concatenate([predict_sequence(model, v.image_xy, v.confidence, v.times) for v in views])
     labels = np.concatenate([v.labels for v in views])
     keep = np.concatenate([scoring_mask(v.labels, TOLERANCES[-1]) for v in views])
@@ -152,6 +154,12 @@ def calibrate_thresholds(model: ContactNet, views: list[View]) -> FloatArray:
     with torch.no_grad():
         model.head.bias -= torch.from_numpy(np.log(thresholds / (1.0 - thresholds))).float()
     return thresholds
+
+
+def effective_thresholds(thresholds: FloatArray) -> FloatArray:
+    """The thresholds the mirror-averaged network decides at, given per-flag folded ones."""
+    logits = np.log(thresholds / (1.0 - thresholds))
+    return 1.0 / (1.0 + np.exp(-0.5 * (logits + logits[MIRRORED_STATES])))
 
 
 def save_weights(path: Path, model: ContactNet, baseline: Baseline, info: dict[str, object]) -> None:

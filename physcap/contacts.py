@@ -16,6 +16,12 @@ in the image (so the camera's distance and focal length drop out):
   image length (motion towards or away from the camera), for the stationary flag;
 - the confidences, and each frame's time before the current one (frame rates vary).
 
+Each window is scored twice, as seen and mirrored left/right (the network was trained on
+both), and the two logits of each flag are averaged (``window_probabilities``). On the
+held-out subjects that gained on almost every flag and category (seed 0: walk heels +0.015 /
++0.011, jump left heel +0.012, dance right heel +0.026, stationary +0.016; three seeds in the
+model card) for a second forward pass per frame.
+
 ``ContactDetector`` is the live stage (one frame in, earlier frames buffered);
 ``predict_sequence`` runs whole sequences at once. Training lives in
 ``physcap.contact_training``; the shipped weights are ``assets/contacts/contacts.pt``.
@@ -31,7 +37,7 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
-from .contact_data import INPUT_POINTS
+from .contact_data import INPUT_POINTS, MIRROR
 from .conventions import keypoint_set
 from .errors import ConfigError, FormatError
 from .records import STATE_NAMES, ContactState, Keypoints
@@ -50,6 +56,8 @@ _FOOT_VECTORS = [
 ]
 N_FEATURES = 2 * len(INPUT_POINTS) + 5 * len(FOOT_POINTS) + 2 * len(_FOOT_VECTORS) + 3 + len(INPUT_POINTS) + 1
 TIME_UNIT = 1.0 / 30.0  # time offsets are given in 30 fps frames
+# The flags of the mirror image in STATE_NAMES order: its left foot is the right one.
+MIRRORED_STATES = [STATE_NAMES.index(n) for n in ("r_heel", "r_forefoot", "l_heel", "l_forefoot", "stationary")]
 
 
 def window_features(image_xy: FloatArray, confidence: FloatArray, times: FloatArray) -> FloatArray:
@@ -118,13 +126,26 @@ def load_model(path: Path = DEFAULT_WEIGHTS) -> ContactNet:
     return model.eval()
 
 
+def window_probabilities(model: ContactNet, image_xy: FloatArray, confidence: FloatArray, times: FloatArray) -> FloatArray:
+    """Probabilities (N, 5) of windows of pixels (N, T, 18, 2), confidences (N, T, 18) and
+    times (N, T): the mean logit of each window and its mirror image."""
+    # Negating x mirrors the view: every feature is relative, so the image width drops out.
+    mirrored = image_xy[:, :, MIRROR] * np.array([-1.0, 1.0])
+    features = window_features(np.concatenate((image_xy, mirrored)),
+                               np.concatenate((confidence, confidence[:, :, MIRROR])), np.concatenate((times, times)))
+    n = image_xy.shape[0]
+    # Two calls, not one on both halves: oneDNN's convolution of a batch of 2 costs 3.5 times
+    # a batch of 1 (measured 0.24 vs 0.07 ms), which a live frame would pay.
+    with torch.inference_mode():
+        seen, mirror = (model(half) for half in torch.from_numpy(features).split(n))
+        return torch.sigmoid(0.5 * (seen + mirror[:, MIRRORED_STATES])).numpy().astype(np.float64)
+
+
 def predict_sequence(model: ContactNet, image_xy: FloatArray, confidence: FloatArray, times: FloatArray) -> FloatArray:
     """Probabilities (F, 5) for a whole sequence of pixels (F, 18, 2), confidences (F, 18),
     times (F,), each frame from itself and its past only (as live)."""
     windows = causal_windows(len(times))
-    features = window_features(image_xy[windows], confidence[windows], times[windows])
-    with torch.inference_mode():
-        return torch.sigmoid(model(torch.from_numpy(features))).numpy().astype(np.float64)
+    return window_probabilities(model, image_xy[windows], confidence[windows], times[windows])
 
 
 class ContactDetector:
@@ -174,7 +195,5 @@ class ContactDetector:
             self._confidence[0, -1] = keypoints.confidence[index]
             self._times[0, -1] = keypoints.t
         self._count += 1
-        features = torch.from_numpy(window_features(self._xy, self._confidence, self._times))
-        with torch.inference_mode():
-            probabilities = torch.sigmoid(self.model(features))[0].numpy()
-        return ContactState(keypoints.t, probabilities.astype(np.float64), self.threshold)
+        probabilities = window_probabilities(self.model, self._xy, self._confidence, self._times)[0]
+        return ContactState(keypoints.t, probabilities, self.threshold)

@@ -14,8 +14,8 @@ import torch
 from shared_paths import CMU
 
 from physcap import contact_training as ct
-from physcap.contact_data import load_views
-from physcap.contacts import DEFAULT_WEIGHTS, ContactDetector, load_model, predict_sequence
+from physcap.contact_data import MIRROR, load_views
+from physcap.contacts import DEFAULT_WEIGHTS, MIRRORED_STATES, ContactDetector, load_model, predict_sequence
 from physcap.errors import ConfigError, FormatError
 from physcap.records import Keypoints
 
@@ -51,6 +51,18 @@ def test_live_stage_matches_the_batch_function_and_resets(walk_view) -> None:
     np.testing.assert_allclose(detector.process(frames[0]).probabilities, batch[0], atol=1e-5)
     with pytest.raises(FormatError, match="do not follow"):
         detector.process(frames[0])
+
+
+def test_a_mirrored_view_gets_the_other_feet_flags(walk_view) -> None:
+    """Scored with its mirror image, a view and its mirror image get swapped left/right flags."""
+    model = load_model()
+    width = walk_view.image_size[0]
+    mirrored_xy = walk_view.image_xy[:, list(MIRROR)].copy()
+    mirrored_xy[..., 0] = width - mirrored_xy[..., 0]
+    seen = predict_sequence(model, walk_view.image_xy, walk_view.confidence, walk_view.times)
+    mirrored = predict_sequence(model, mirrored_xy, walk_view.confidence[:, list(MIRROR)], walk_view.times)
+    np.testing.assert_allclose(mirrored, seen[:, MIRRORED_STATES], atol=1e-5)
+    assert np.abs(seen[:, 0] - seen[:, 2]).max() > 0.5  # the feet differ: the swap is seen
 
 
 def test_held_out_walks_are_detected_better_than_the_baseline(walk_views) -> None:
@@ -105,8 +117,13 @@ def test_calibrated_thresholds_are_folded_into_the_output_biases(walk_views) -> 
     thresholds = ct.calibrate_thresholds(model, walk_views[:2])
     after = predict_sequence(model, view.image_xy, view.confidence, view.times)
     assert set(thresholds) <= set(ct.THRESHOLD_GRID)
-    near = np.abs(before - thresholds) < 1e-4  # rounding at the boundary itself
-    np.testing.assert_array_equal((after >= 0.5)[~near], (before >= thresholds)[~near])
+    # A flag and its mirror twin share their output's bias sum: they decide at the logit mean.
+    effective = ct.effective_thresholds(thresholds)
+    np.testing.assert_allclose(effective, effective[MIRRORED_STATES])
+    assert np.all((np.minimum(thresholds, thresholds[MIRRORED_STATES]) <= effective + 1e-12)
+                  & (effective <= np.maximum(thresholds, thresholds[MIRRORED_STATES]) + 1e-12))
+    near = np.abs(before - effective) < 1e-4  # rounding at the boundary itself
+    np.testing.assert_array_equal((after >= 0.5)[~near], (before >= effective)[~near])
 
 
 def test_flags_with_few_positives_show_their_count_not_a_score(walk_views) -> None:
