@@ -106,24 +106,23 @@ class PhysicsConfig:
     # runners' feet skate (16_35: skating 0.70 of the input's against 0.38 at 0.12 m).
     release_distance: float = 0.12  # m, horizontal
     # Given the camera's position, a flagged point is also held farther from its kinematic
-    # position along the camera's line of sight, up to release_depth_factor release distances,
-    # while Stage I's point moves (at least settled_speed over motion_window) and does so along
-    # that line (across it at most across_speed). That is how a monocular Stage I errs: its
-    # depth follows every error in the detection's 3D size, and a point shifted in depth keeps
-    # its place in the image. On the real sports2d clip (a subject jumping on the spot 8 m
-    # away) the root swings +-0.5 m in depth at 1 Hz; held only within release_distance, a
-    # flagged foot was let go on 171 of its 281 planted frame pairs and followed the swing.
-    # Measured (final foot skating as a share of Stage I's on sports2d / its 640x480 copy /
-    # pose2sim): without the camera 0.75 / 0.87 / 0.29; factor 5 alone 0.45 / 0.50 / 0.19, but
-    # a jump of the bench (16_01) that starts with Stage I's feet 0.13 m off then converging
-    # kept them where they started (MPJPE 1.005 of the input's): a settled point is let go.
-    # With settled 1.0 m/s: 1.001 on a run (16_35, flagged stances moving along the line of
-    # sight) unless a point moving across the line of sight is let go too; across 1.5 m/s:
-    # 0.48 / 0.59 / 0.20 and the bench as before (2.5 m/s: 16_35 1.001).
-    release_depth_factor: float = 5.0
-    settled_speed: float = 1.0  # m/s, horizontal
-    across_speed: float = 1.5  # m/s, horizontal
-    motion_window: float = 0.2  # s, over which Stage I's point's speed is taken
+    # position when the gap runs along the line of sight through Stage I's point: how a
+    # monocular Stage I errs, since its depth follows every error in the detection's 3D size,
+    # and a point shifted along its line of sight keeps its place in the image. Held: within
+    # ray_distance of that line in 3D (the margin takes Stage I's foot heights, 0.1 m off on a
+    # far subject) and within release_distance across it horizontally (sideways motion shows
+    # in the image, so there the camera changes nothing). On the real sports2d clip (a subject
+    # jumping on the spot 8 m away) the root swings +-0.5 m in depth at 1 Hz; held only within
+    # release_distance, a flagged foot was let go on 171 of its 281 planted frame pairs and
+    # followed the swing. Measured (final foot skating as a share of Stage I's on the recorded
+    # keypoints of sports2d / its 640x480 copy / pose2sim): without the camera 0.70 / 0.81 /
+    # 0.34; the previous rule (the horizontal line of sight, 5 release distances along it
+    # while Stage I's point moved at least 1 m/s, at most 1.5 m/s across) 0.42 / 0.55 / 0.24;
+    # this rule 0.34 / 0.41 / 0.24, the same at 0.16 and 0.25 m; at 0.12 m 0.34 / 0.45 / 0.27
+    # (pose2sim's camera looks down 17 degrees: its rays are steep). The physics bench barely
+    # moves (skating median 0.235 -> 0.229 of the input's, the other targets within 0.001):
+    # its input's depth jitter along the camera axis is 25 mm, well inside release_distance.
+    ray_distance: float = 0.2  # m
     step: float = 0.01  # phi at 25 fps, s; at other rates n = round(1 / (fps * step)) steps of 1 / (fps * n)
     # Eq. 5's feed-forward qddot_kin is the change of an exponentially smoothed input velocity
     # (each frame weighs velocity_smoothing; the same velocity predicts frames Stage I dropped).
@@ -206,11 +205,9 @@ class PhysicsConfig:
             if not (np.isfinite(value) and value >= 0.0):
                 raise ConfigError(f"physics setting {name} must be a finite non-negative number, got {value}")
         for name in ("step", "acceleration_weight", "max_root_deviation", "velocity_smoothing", "anchor_frames",
-                     "motion_window", "ankle_acceleration_share"):
+                     "ankle_acceleration_share"):
             if getattr(self, name) <= 0.0:
                 raise ConfigError(f"physics setting {name} must be positive, got {getattr(self, name)}")
-        if self.release_depth_factor < 1.0:
-            raise ConfigError(f"physics setting release_depth_factor must be at least 1, got {self.release_depth_factor}")
         shares = ("correction_rate", "penetration_recovery", "velocity_smoothing")
         if any(getattr(self, name) > 1.0 for name in shares):
             raise ConfigError(f"{', '.join(shares)} must lie in [0, 1]")
@@ -310,7 +307,7 @@ class PhysicsOptimiser:
     and the correction accumulators) and uses the character's Pinocchio model and data
     directly; give each thread its own character and optimiser. ``camera_position`` (3,) is
     the camera's centre in the world, when known: along its lines of sight Stage I is least
-    sure (``PhysicsConfig.release_depth_factor``); only its horizontal part is used.
+    sure (``PhysicsConfig.ray_distance``).
     """
 
     def __init__(self, character: Character, fps: float, config: PhysicsConfig | None = None,
@@ -351,8 +348,7 @@ class PhysicsOptimiser:
         self._knees = [character.dof_index(f"{s}_knee_flexion") for s in "lr"]
         self._hips = [character.dof_index(f"{s}_hip_flexion") for s in "lr"]
         self._logged: set[str] = set()
-        self._camera = None if camera_position is None else np.asarray(camera_position, dtype=np.float64)[:2].copy()
-        self._motion_frames = max(1, round(cfg.motion_window * self.fps))
+        self._camera = None if camera_position is None else np.asarray(camera_position, dtype=np.float64).copy()
         self.report = PhysicsReport()
         self.reset()
 
@@ -367,8 +363,7 @@ class PhysicsOptimiser:
         self._tilt = np.zeros(3)  # accumulated upright correction, rotation vector (rad)
         self._straighten = np.zeros(4)  # accumulated knee (l, r) and hip (l, r) straightening, rad
         self._anchor = np.zeros((_N_CONTACTS, 2))  # planted points' horizontal targets, m
-        # The contact points' last kinematic positions (for the anchors and Stage I's motion).
-        self._recent = np.zeros((max(self.config.anchor_frames, self._motion_frames + 1), _N_CONTACTS, 2))
+        self._recent = np.zeros((self.config.anchor_frames, _N_CONTACTS, 2))  # the points' last kinematic positions
         self._planted_frames = np.zeros(_N_CONTACTS)  # frames each point has been flagged, 0 if not
         self._demand: FloatArray | None = None  # Eq. 7's low-passed root wrench demand, N and N m
         self.report = PhysicsReport()
@@ -416,35 +411,36 @@ class PhysicsOptimiser:
         """The points held this frame (flagged, near their kinematic position); their anchors."""
         model, data = self._model, self._data
         pin.framesForwardKinematics(model, data, self._q)
-        simulated = np.array([data.oMf[i].translation[:2] for i in self._contact_ids])
+        simulated = np.array([data.oMf[i].translation for i in self._contact_ids])
         pin.framesForwardKinematics(model, data, q_kin)
-        kinematic = np.array([data.oMf[i].translation[:2] for i in self._contact_ids])
-        frames = self._recent.shape[0]
-        held = flags & self._within_release(simulated - kinematic, kinematic,
-                                            self._recent[(self.report.frames - self._motion_frames) % frames])
+        kinematic = np.array([data.oMf[i].translation for i in self._contact_ids])
+        held = flags & self._within_release(simulated, kinematic)
         self._planted_frames = np.where(held, self._planted_frames + 1.0, 0.0)
-        self._recent[self.report.frames % frames] = kinematic
+        frames = self._recent.shape[0]
+        self._recent[self.report.frames % frames] = kinematic[:, :2]
         for point in np.flatnonzero(held):
-            count = int(min(self._planted_frames[point], frames, self.config.anchor_frames))
+            count = int(min(self._planted_frames[point], frames))
             rows = (self.report.frames - np.arange(count)) % frames
             self._anchor[point] = np.median(self._recent[rows, point], axis=0)
         return held
 
-    def _within_release(self, gap: FloatArray, kinematic: FloatArray, earlier: FloatArray) -> NDArray[np.bool_]:
-        """Whether each point's gap (4, 2) from its kinematic position is small enough to hold it."""
+    def _within_release(self, simulated: FloatArray, kinematic: FloatArray) -> NDArray[np.bool_]:
+        """Whether each simulated point (4, 3) is close enough to its kinematic one (4, 3) to hold it."""
         cfg = self.config
+        gap = simulated[:, :2] - kinematic[:, :2]
         near = np.linalg.norm(gap, axis=1) < cfg.release_distance
-        if self._camera is None or self.report.frames <= self._motion_frames:  # no motion history yet
+        # Stage I's first frames converge (its depth starts unsure): anchors laid from them are
+        # not trusted along the line of sight until the anchor window has filled. Measured: a
+        # jump of the bench whose input's feet start 0.13 m off (16_01) was held where it
+        # started from its 6th frame on (MPJPE 1.006 of the input's; 0.9995 with the wait).
+        if self._camera is None or self.report.frames <= cfg.anchor_frames:
             return near
         sight = kinematic - self._camera
-        sight /= np.maximum(np.linalg.norm(sight, axis=1, keepdims=True), 1e-9)
-        motion = (kinematic - earlier) / (self._motion_frames / self.fps)
-        across_motion = np.abs(motion[:, 0] * sight[:, 1] - motion[:, 1] * sight[:, 0])
-        along_gap = np.sum(gap * sight, axis=1)
-        across_gap = gap[:, 0] * sight[:, 1] - gap[:, 1] * sight[:, 0]
-        in_depth = np.hypot(across_gap, along_gap / cfg.release_depth_factor) < cfg.release_distance
-        moving_in_depth = (np.linalg.norm(motion, axis=1) >= cfg.settled_speed) & (across_motion <= cfg.across_speed)
-        return near | (in_depth & moving_in_depth)
+        sight /= np.linalg.norm(sight, axis=1, keepdims=True)
+        off_sight = np.linalg.norm(np.cross(simulated - self._camera, sight), axis=1)
+        horizontal = sight[:, :2] / np.maximum(np.linalg.norm(sight[:, :2], axis=1, keepdims=True), 1e-9)
+        across = np.abs(gap[:, 0] * horizontal[:, 1] - gap[:, 1] * horizontal[:, 0])
+        return near | ((off_sight < cfg.ray_distance) & (across < cfg.release_distance))
 
     def _fall_back(self, q_kin: FloatArray, qdot_kin: FloatArray, reason: str, t: float) -> tuple:
         """Use the kinematic pose for this frame: log the first time per reason, count it."""

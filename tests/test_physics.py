@@ -50,8 +50,8 @@ def test_bad_settings_are_refused(character: Character) -> None:
         PhysicsConfig(joint_kp=-1.0)
     with pytest.raises(ConfigError, match="step"):
         PhysicsConfig(step=0.0)
-    with pytest.raises(ConfigError, match="release_depth_factor must be at least 1"):
-        PhysicsConfig(release_depth_factor=0.5)
+    with pytest.raises(ConfigError, match="ray_distance"):
+        PhysicsConfig(ray_distance=-0.1)
     with pytest.raises(ConfigError, match="frame rate"):
         PhysicsOptimiser(character, 0.0)
 
@@ -219,17 +219,25 @@ def test_flagged_feet_are_held_while_the_input_swings_along_the_line_of_sight(ch
     np.testing.assert_allclose(foot_speeds(character, seen), foot_speeds(character, unknown), atol=1e-9)
 
 
-def test_flagged_foot_the_input_has_settled_away_from_is_let_go(character: Character) -> None:
-    # Stage I's feet jump 0.3 m along the line of sight and stay there: held while the input
-    # moves, followed once it has been still for the motion window.
+def test_a_depth_step_of_the_input_is_held_only_where_the_image_cannot_show_it(character: Character) -> None:
+    # Stage I's feet jump 0.3 m in x. A camera 6 m away on the -x side sees that along its
+    # lines of sight (the feet keep their place in its image): held, the feet only slide (at
+    # sigma) towards their anchor. One 4 m above them looking down sees them move: they jump
+    # with the input, as they do within the anchor window of the start, while Stage I's depth
+    # is still converging.
     q0 = character.neutral_q()
-    step = [q0 + np.r_[0.3 if f >= 10 else 0.0, np.zeros(42)] for f in range(40)]
-    optimiser = PhysicsOptimiser(character, 25.0, camera_position=np.array([-6.0, 0.0, 1.5]))
-    out = run(optimiser, step, MOVING_CONTACT)
-    start, target = character.contact_points(q0)[:, 0], character.contact_points(step[-1])[:, 0]
-    window = round(optimiser.config.motion_window * 25.0)
-    assert np.all(np.abs(character.contact_points(out[10 + window - 1].q)[:, 0] - start) < 0.05)
-    assert np.all(np.abs(character.contact_points(out[-1].q)[:, 0] - target) < 0.05)
+    low, steep = np.array([-6.0, 0.0, 1.5]), np.array([-1.5, 0.0, 4.0])
+
+    def feet_moved(step_frame: int, camera: np.ndarray) -> np.ndarray:
+        step = [q0 + np.r_[0.3 if f >= step_frame else 0.0, np.zeros(42)] for f in range(step_frame + 3)]
+        out = run(PhysicsOptimiser(character, 25.0, camera_position=camera), step, MOVING_CONTACT)
+        assert all(o.status == "ok" for o in out)
+        return character.contact_points(out[-1].q)[:, 0] - character.contact_points(q0)[:, 0]
+
+    late = PhysicsConfig().anchor_frames + 5
+    assert np.all(np.abs(feet_moved(late, low)) < 0.05)
+    assert np.all(feet_moved(late, steep) > 0.1)
+    assert np.all(feet_moved(3, low) > 0.1)
 
 
 def test_feet_below_the_floor_are_brought_back_up(character: Character) -> None:
