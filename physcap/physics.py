@@ -408,7 +408,8 @@ class PhysicsOptimiser:
         return PhysicsPose(pose.t, q, qdot, used, forces, wrench, status)
 
     def _update_anchors(self, q_kin: FloatArray, flags: NDArray[np.bool_]) -> NDArray[np.bool_]:
-        """The points held this frame (flagged, near their kinematic position); their anchors."""
+        """The points held this frame (flagged, and near their kinematic position or its line of
+        sight); their anchors."""
         model, data = self._model, self._data
         pin.framesForwardKinematics(model, data, self._q)
         simulated = np.array([data.oMf[i].translation for i in self._contact_ids])
