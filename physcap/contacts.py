@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from torch import nn
 
 from .contact_data import INPUT_POINTS, MIRROR
-from .conventions import keypoint_set
+from .conventions import keypoint_set, other_side
 from .errors import ConfigError, FormatError
 from .records import STATE_NAMES, ContactState, Keypoints
 
@@ -57,7 +57,7 @@ _FOOT_VECTORS = [
 N_FEATURES = 2 * len(INPUT_POINTS) + 5 * len(FOOT_POINTS) + 2 * len(_FOOT_VECTORS) + 3 + len(INPUT_POINTS) + 1
 TIME_UNIT = 1.0 / 30.0  # time offsets are given in 30 fps frames
 # The flags of the mirror image in STATE_NAMES order: its left foot is the right one.
-MIRRORED_STATES = [STATE_NAMES.index(n) for n in ("r_heel", "r_forefoot", "l_heel", "l_forefoot", "stationary")]
+MIRRORED_STATES = [STATE_NAMES.index(other_side(name)) for name in STATE_NAMES]
 
 
 def window_features(image_xy: FloatArray, confidence: FloatArray, times: FloatArray) -> FloatArray:

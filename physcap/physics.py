@@ -33,10 +33,10 @@ foot is flagged, the root's reference is the simulated root's ballistic path ins
 smoothed velocity lags: a jump's apex overshot by 43 mm).
 
 A flagged contact point is held (|tangential velocity| <= sigma) only near its kinematic
-position (farther along the camera's line of sight while Stage I's point moves in depth, when
-the camera is known), and slides within that bound towards an anchor, the median of its recent
-kinematic positions since it was planted; points that only graze the floor are kept out of it
-but not held.
+position (or, when the camera is known, near the line of sight through it: a shift in depth
+does not show in the image), and slides within that bound towards an anchor, the median of its
+recent kinematic positions since it was planted; points that only graze the floor are kept out
+of it but not held.
 
 Measured on the development machine (2 shared cores): the condensed solve costs about 55 us
 where a dense 43-variable piqp solve costs 115 us; a frame (4 steps) 1.1-1.8 ms.
