@@ -87,7 +87,7 @@ def run(video: Path, live: bool, repeats: int) -> None:
         ("resident MB", f"after 10 % {memory[tenth]:.0f}, end {memory[-1]:.0f}, growth {memory[-1] - memory[tenth]:+.0f}"),
         ("PNP stage I -> final", f"{stage1['pnp']:.1%} -> {final['pnp']:.1%}  (target >= 98 %)"),
         ("foot skating m/s", f"{stage1['foot_skating_m_per_s']:.3f} -> {final['foot_skating_m_per_s']:.3f}  (ratio "
-                             f"{final['foot_skating_m_per_s'] / max(stage1['foot_skating_m_per_s'], 1e-9):.2f}, "
+                             f"{final['foot_skating_m_per_s'] / max(stage1['foot_skating_m_per_s'], 1e-9):.3f}, "
                              "target <= 0.30)"),
         ("jitter m", f"{stage1['jitter_m']:.4f} -> {final['jitter_m']:.4f}"),
         ("physics fallbacks", str(report["physics"]["fallback_frames"])),

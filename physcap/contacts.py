@@ -22,6 +22,9 @@ held-out subjects that gained on almost every flag and category (seed 0: walk he
 +0.011, jump left heel +0.012, dance right heel +0.026, stationary +0.016; three seeds in the
 model card) for a second forward pass per frame.
 
+A foot whose keypoints moved faster than ``FOOT_SPEED_LIMIT`` from the previous frame is
+not in contact, whatever the network says (``moving_feet``).
+
 ``ContactDetector`` is the live stage (one frame in, earlier frames buffered);
 ``predict_sequence`` runs whole sequences at once. Training lives in
 ``physcap.contact_training``; the shipped weights are ``assets/contacts/contacts.pt``.
@@ -58,6 +61,19 @@ N_FEATURES = 2 * len(INPUT_POINTS) + 5 * len(FOOT_POINTS) + 2 * len(_FOOT_VECTOR
 TIME_UNIT = 1.0 / 30.0  # time offsets are given in 30 fps frames
 # The flags of the mirror image in STATE_NAMES order: its left foot is the right one.
 MIRRORED_STATES = [STATE_NAMES.index(other_side(name)) for name in STATE_NAMES]
+# A planted foot stands still in a static camera's image. The network reads each foot
+# keypoint's velocity, but the detector model it was trained on makes planted feet jump too
+# (outliers, leg swaps: 1.2 % of planted frames of the validation views move faster than
+# 4 torso lengths per second), and on real video it flagged feet moving at 5-30 torso lengths
+# per second (sports2d's jumping jacks, at take-off and landing, with probabilities of
+# 0.5-0.65), which Stage III cannot hold and which then count as skating. So a foot whose
+# keypoints (the median of its three) moved faster than this from the previous frame is not
+# in contact, whatever the network says. Chosen on the validation views: the lowest limit
+# that costs no flag of any category more than 0.005 F1 (4: at most 0.003; 3.5: 0.006 on the
+# walks' right forefoot; 2: 0.05).
+FOOT_SPEED_LIMIT = 4.0  # torso lengths per second
+_SIDE_FEET = np.array([[INPUT_POINTS.index(f"{side}_{p}") for p in ("ankle", "heel", "toe_tip")] for side in "lr"])
+_SIDE_CONTACTS = np.array([[STATE_NAMES.index(f"{side}_{p}") for p in ("heel", "forefoot")] for side in "lr"])
 
 
 def window_features(image_xy: FloatArray, confidence: FloatArray, times: FloatArray) -> FloatArray:
@@ -126,9 +142,25 @@ def load_model(path: Path = DEFAULT_WEIGHTS) -> ContactNet:
     return model.eval()
 
 
+def moving_feet(image_xy: FloatArray, times: FloatArray) -> NDArray[np.bool_]:
+    """(N, 2): whether the left and right foot of each window (pixels (N, T, 18, 2), times
+    (N, T)) moved faster than ``FOOT_SPEED_LIMIT`` from its previous frame to its last."""
+    # Squared lengths and sorting rather than np.linalg.norm and np.median: on the live path's
+    # one window this costs 19 us instead of 62 (measured). T is WINDOW, odd: the middle of
+    # the sorted torso lengths is their median.
+    twice_torso = image_xy[:, :, _SHOULDERS].sum(axis=2) - image_xy[:, :, _HIPS].sum(axis=2)
+    squared = np.sort(np.einsum("ntc,ntc->nt", twice_torso, twice_torso), axis=1)
+    scale = np.maximum(0.5 * np.sqrt(squared[:, WINDOW // 2]), 1.0)  # pixels: the features' median torso
+    step = image_xy[:, -1, _SIDE_FEET] - image_xy[:, -2, _SIDE_FEET]  # (N, 2, 3, 2) pixels
+    median_step = np.sort(np.einsum("nsfc,nsfc->nsf", step, step), axis=2)[:, :, 1]  # squared
+    limit = FOOT_SPEED_LIMIT * scale * np.maximum(times[:, -1] - times[:, -2], 1e-3)
+    return median_step > (limit * limit)[:, None]
+
+
 def window_probabilities(model: ContactNet, image_xy: FloatArray, confidence: FloatArray, times: FloatArray) -> FloatArray:
     """Probabilities (N, 5) of windows of pixels (N, T, 18, 2), confidences (N, T, 18) and
-    times (N, T): the mean logit of each window and its mirror image."""
+    times (N, T): the mean logit of each window and its mirror image; 0 for the contacts of a
+    foot that moved too fast (``moving_feet``)."""
     # Negating x mirrors the view: every feature is relative, so the image width drops out.
     mirrored = image_xy[:, :, MIRROR] * np.array([-1.0, 1.0])
     features = window_features(np.concatenate((image_xy, mirrored)),
@@ -138,7 +170,9 @@ def window_probabilities(model: ContactNet, image_xy: FloatArray, confidence: Fl
     # a batch of 1 (measured 0.24 vs 0.07 ms), which a live frame would pay.
     with torch.inference_mode():
         seen, mirror = (model(half) for half in torch.from_numpy(features).split(n))
-        return torch.sigmoid(0.5 * (seen + mirror[:, MIRRORED_STATES])).numpy().astype(np.float64)
+        probabilities = torch.sigmoid(0.5 * (seen + mirror[:, MIRRORED_STATES])).numpy().astype(np.float64)
+    probabilities[:, _SIDE_CONTACTS] *= ~moving_feet(image_xy, times)[:, :, None]
+    return probabilities
 
 
 def predict_sequence(model: ContactNet, image_xy: FloatArray, confidence: FloatArray, times: FloatArray) -> FloatArray:

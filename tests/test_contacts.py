@@ -14,8 +14,11 @@ import torch
 from shared_paths import CMU
 
 from physcap import contact_training as ct
-from physcap.contact_data import MIRROR, load_views
-from physcap.contacts import DEFAULT_WEIGHTS, MIRRORED_STATES, ContactDetector, load_model, predict_sequence
+from physcap.contact_data import INPUT_POINTS, MIRROR, load_views
+from physcap.contacts import (
+    DEFAULT_WEIGHTS, FOOT_SPEED_LIMIT, MIRRORED_STATES, ContactDetector, causal_windows, load_model, moving_feet,
+    predict_sequence, window_probabilities,
+)
 from physcap.errors import ConfigError, FormatError
 from physcap.records import Keypoints
 
@@ -63,6 +66,27 @@ def test_a_mirrored_view_gets_the_other_feet_flags(walk_view) -> None:
     mirrored = predict_sequence(model, mirrored_xy, walk_view.confidence[:, list(MIRROR)], walk_view.times)
     np.testing.assert_allclose(mirrored, seen[:, MIRRORED_STATES], atol=1e-5)
     assert np.abs(seen[:, 0] - seen[:, 2]).max() > 0.5  # the feet differ: the swap is seen
+
+
+def test_a_foot_moving_fast_in_the_image_is_not_in_contact(walk_view) -> None:
+    """Whatever the network says, a foot whose keypoints jump faster than the limit from the
+    previous frame gets no contact; just under the limit the network decides."""
+    model = load_model()
+    windows = causal_windows(len(walk_view.times))
+    xy, confidence, times = walk_view.image_xy[windows], walk_view.confidence[windows], walk_view.times[windows]
+    seen = window_probabilities(model, xy, confidence, times)
+    frame = int(np.argmax(seen[:, :2].min(axis=1) - seen[:, 2:4].max(axis=1)))  # left planted, right not
+    assert seen[frame, :2].min() > 0.5
+    hips, shoulders = ([INPUT_POINTS.index(f"{s}_{p}") for s in "lr"] for p in ("hip", "shoulder"))
+    torso = np.median(np.linalg.norm(xy[frame, :, shoulders].mean(axis=0) - xy[frame, :, hips].mean(axis=0), axis=-1))
+    step = FOOT_SPEED_LIMIT * torso * (times[frame, -1] - times[frame, -2])  # pixels at the limit
+    left_foot = [INPUT_POINTS.index(f"l_{p}") for p in ("ankle", "heel", "toe_tip")]
+    for share, vetoed in ((0.9, False), (1.1, True)):
+        moved = xy[frame:frame + 1].copy()
+        moved[0, -1, left_foot, 0] += share * step
+        np.testing.assert_array_equal(moving_feet(moved, times[frame:frame + 1])[0], [vetoed, False])
+        probabilities = window_probabilities(model, moved, confidence[frame:frame + 1], times[frame:frame + 1])[0]
+        assert (probabilities[:2].max() == 0.0) == vetoed, (share, probabilities)
 
 
 def test_held_out_walks_are_detected_better_than_the_baseline(walk_views) -> None:
