@@ -83,7 +83,7 @@ def test_a_foot_moving_fast_in_the_image_is_not_in_contact(walk_view) -> None:
     left_foot = [INPUT_POINTS.index(f"l_{p}") for p in ("ankle", "heel", "toe_tip")]
     for share, vetoed in ((0.9, False), (1.1, True)):
         moved = xy[frame:frame + 1].copy()
-        moved[0, -1, left_foot, 0] += share * step
+        moved[0, -1, left_foot] = moved[0, -2, left_foot] + [share * step, 0.0]  # from where it was
         np.testing.assert_array_equal(moving_feet(moved, times[frame:frame + 1])[0], [vetoed, False])
         probabilities = window_probabilities(model, moved, confidence[frame:frame + 1], times[frame:frame + 1])[0]
         assert (probabilities[:2].max() == 0.0) == vetoed, (share, probabilities)
