@@ -23,7 +23,9 @@ from numpy.typing import NDArray
 from torch import nn
 
 from .contact_data import INPUT_POINTS, MIRROR, View, load_views
-from .contacts import MIRRORED_STATES, N_FEATURES, WINDOW, ContactNet, causal_windows, predict_sequence, window_features
+from .contacts import (
+    MIRRORED_STATES, N_FEATURES, WINDOW, ContactNet, causal_windows, predict_sequence, torso_lengths, window_features,
+)
 from .errors import ConfigError
 from .files import write_atomic
 from .records import STATE_NAMES
@@ -44,7 +46,6 @@ MIN_POSITIVES = 100
 _CONTACT_KEYPOINTS = [INPUT_POINTS.index(p) for p in ("l_heel", "l_toe_tip", "r_heel", "r_toe_tip")]
 _FEET = [INPUT_POINTS.index(p) for p in INPUT_POINTS if p[2:] in ("ankle", "heel", "toe_tip")]
 _HIPS = [INPUT_POINTS.index(p) for p in ("l_hip", "r_hip")]
-_SHOULDERS = [INPUT_POINTS.index(p) for p in ("l_shoulder", "r_shoulder")]
 
 
 @dataclass(frozen=True, slots=True)
@@ -186,7 +187,7 @@ def load_baseline(path: Path) -> Baseline:
 def _baseline_signals(view: View) -> tuple[FloatArray, FloatArray, FloatArray]:
     """2D speeds (F, 4) and heights (F, 4) of the contact keypoints, hip speed (F,), in torso lengths."""
     xy = view.image_xy
-    torso = np.linalg.norm(xy[:, _SHOULDERS].mean(1) - xy[:, _HIPS].mean(1), axis=-1)
+    torso = torso_lengths(xy)
     scale = np.maximum(np.median(torso), 1.0)
     dt = np.maximum(np.diff(view.times, prepend=view.times[0] - 1.0 / 30.0), 1e-3)
     velocity = np.diff(xy, axis=0, prepend=xy[:1]) / (scale * dt[:, None, None])

@@ -76,11 +76,17 @@ _SIDE_FEET = np.array([[INPUT_POINTS.index(f"{side}_{p}") for p in ("ankle", "he
 _SIDE_CONTACTS = np.array([[STATE_NAMES.index(f"{side}_{p}") for p in ("heel", "forefoot")] for side in "lr"])
 
 
+def torso_lengths(image_xy: FloatArray) -> FloatArray:
+    """Pixels (..., 18, 2) -> (...): the shoulder centre's distance from the hip centre, the
+    unit Stage II measures the image in."""
+    return np.linalg.norm(image_xy[..., _SHOULDERS, :].mean(axis=-2) - image_xy[..., _HIPS, :].mean(axis=-2), axis=-1)
+
+
 def window_features(image_xy: FloatArray, confidence: FloatArray, times: FloatArray) -> FloatArray:
     """Network input (N, N_FEATURES, T) from windows of pixels (N, T, 18, 2), confidences
     (N, T, 18) and times (N, T); the last frame of each window is the current one."""
     hip_centre = image_xy[:, :, _HIPS].mean(axis=2)  # (N, T, 2)
-    torso = np.linalg.norm(image_xy[:, :, _SHOULDERS].mean(axis=2) - hip_centre, axis=-1)
+    torso = torso_lengths(image_xy)
     scale = np.maximum(np.median(torso, axis=1), 1.0)[:, None, None, None]  # pixels
     pose = (image_xy - hip_centre[:, -1:, None]) / scale
     feet = image_xy[:, :, FOOT_POINTS]
@@ -145,12 +151,9 @@ def load_model(path: Path = DEFAULT_WEIGHTS) -> ContactNet:
 def moving_feet(image_xy: FloatArray, times: FloatArray) -> NDArray[np.bool_]:
     """(N, 2): whether the left and right foot of each window (pixels (N, T, 18, 2), times
     (N, T)) moved faster than ``FOOT_SPEED_LIMIT`` from its previous frame to its last."""
-    # Squared lengths and sorting rather than np.linalg.norm and np.median: on the live path's
-    # one window this costs 19 us instead of 62 (measured). T is WINDOW, odd: the middle of
-    # the sorted torso lengths is their median.
-    twice_torso = image_xy[:, :, _SHOULDERS].sum(axis=2) - image_xy[:, :, _HIPS].sum(axis=2)
-    squared = np.sort(np.einsum("ntc,ntc->nt", twice_torso, twice_torso), axis=1)
-    scale = np.maximum(0.5 * np.sqrt(squared[:, WINDOW // 2]), 1.0)  # pixels: the features' median torso
+    # Sorting rather than np.median (T is WINDOW, odd: the middle value is the median), and
+    # squared lengths for the feet: the live path calls this every frame (measured 62 -> 28 us).
+    scale = np.maximum(np.sort(torso_lengths(image_xy), axis=1)[:, WINDOW // 2], 1.0)  # the features' unit
     step = image_xy[:, -1, _SIDE_FEET] - image_xy[:, -2, _SIDE_FEET]  # (N, 2, 3, 2) pixels
     median_step = np.sort(np.einsum("nsfc,nsfc->nsf", step, step), axis=2)[:, :, 1]  # squared
     limit = FOOT_SPEED_LIMIT * scale * np.maximum(times[:, -1] - times[:, -2], 1e-3)
