@@ -24,7 +24,8 @@ from torch import nn
 
 from .contact_data import INPUT_POINTS, MIRROR, View, load_views
 from .contacts import (
-    MIRRORED_STATES, N_FEATURES, WINDOW, ContactNet, causal_windows, predict_sequence, torso_lengths, window_features,
+    FOOT_POINTS, MIRRORED_STATES, N_FEATURES, WINDOW, ContactNet, causal_windows, predict_sequence, torso_lengths,
+    window_features,
 )
 from .errors import ConfigError
 from .files import write_atomic
@@ -44,7 +45,6 @@ TOLERANCES = (0, 1, 2)  # frames either side of a label change left out of the s
 # so a single late or missed stance would move it by more than 0.05.
 MIN_POSITIVES = 100
 _CONTACT_KEYPOINTS = [INPUT_POINTS.index(p) for p in ("l_heel", "l_toe_tip", "r_heel", "r_toe_tip")]
-_FEET = [INPUT_POINTS.index(p) for p in INPUT_POINTS if p[2:] in ("ankle", "heel", "toe_tip")]
 _HIPS = [INPUT_POINTS.index(p) for p in ("l_hip", "r_hip")]
 
 
@@ -192,7 +192,7 @@ def _baseline_signals(view: View) -> tuple[FloatArray, FloatArray, FloatArray]:
     dt = np.maximum(np.diff(view.times, prepend=view.times[0] - 1.0 / 30.0), 1e-3)
     velocity = np.diff(xy, axis=0, prepend=xy[:1]) / (scale * dt[:, None, None])
     speed = np.linalg.norm(velocity[:, _CONTACT_KEYPOINTS], axis=-1)
-    height = (xy[:, _FEET, 1].max(axis=1, keepdims=True) - xy[:, _CONTACT_KEYPOINTS, 1]) / scale
+    height = (xy[:, FOOT_POINTS, 1].max(axis=1, keepdims=True) - xy[:, _CONTACT_KEYPOINTS, 1]) / scale
     root = np.linalg.norm(velocity[:, _HIPS].mean(axis=1), axis=-1)
     return speed, height, root
 
