@@ -17,7 +17,7 @@ from physcap import contact_training as ct
 from physcap.contact_data import INPUT_POINTS, MIRROR, load_views
 from physcap.contacts import (
     DEFAULT_WEIGHTS, FOOT_SPEED_LIMIT, MIRRORED_STATES, ContactDetector, causal_windows, load_model, moving_feet,
-    predict_sequence, window_probabilities,
+    predict_sequence, torso_lengths, window_probabilities,
 )
 from physcap.errors import ConfigError, FormatError
 from physcap.records import Keypoints
@@ -77,8 +77,7 @@ def test_a_foot_moving_fast_in_the_image_is_not_in_contact(walk_view) -> None:
     seen = window_probabilities(model, xy, confidence, times)
     frame = int(np.argmax(seen[:, :2].min(axis=1) - seen[:, 2:4].max(axis=1)))  # left planted, right not
     assert seen[frame, :2].min() > 0.5
-    hips, shoulders = ([INPUT_POINTS.index(f"{s}_{p}") for s in "lr"] for p in ("hip", "shoulder"))
-    torso = np.median(np.linalg.norm(xy[frame, :, shoulders].mean(axis=0) - xy[frame, :, hips].mean(axis=0), axis=-1))
+    torso = np.median(torso_lengths(xy[frame]))
     step = FOOT_SPEED_LIMIT * torso * (times[frame, -1] - times[frame, -2])  # pixels at the limit
     left_foot = [INPUT_POINTS.index(f"l_{p}") for p in ("ankle", "heel", "toe_tip")]
     for share, vetoed in ((0.9, False), (1.1, True)):
