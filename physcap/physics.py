@@ -32,11 +32,11 @@ extrapolates Stage I's jitter: measured 0.16 m errors after three dropped frames
 foot is flagged, the root's reference is the simulated root's ballistic path instead (the
 smoothed velocity lags: a jump's apex overshot by 43 mm).
 
-A flagged contact point is held (|tangential velocity| <= sigma) only near its kinematic
-position (or, when the camera is known, near the line of sight through it: a shift in depth
-does not show in the image), and slides within that bound towards an anchor, the median of its
-recent kinematic positions since it was planted; points that only graze the floor are kept out
-of it but not held.
+A flagged contact point is held (|tangential velocity| <= sigma) from its second flagged
+frame on, only near its kinematic position (or, when the camera is known, near the line of
+sight through it: a shift in depth does not show in the image), and slides within that bound
+towards an anchor, the median of its recent kinematic positions since it was planted; points
+that only graze the floor are kept out of it but not held.
 
 Measured on the development machine (2 shared cores): the condensed solve costs about 55 us
 where a dense 43-variable piqp solve costs 115 us; a frame (4 steps) 1.1-1.8 ms.
@@ -82,8 +82,9 @@ class PhysicsConfig:
     # foot where Stage I's noise had put it and bent the leg towards the kinematic one (49_02,
     # a jump: MPJPE 1.034 of the input's, knees and ankles 10 mm worse); 0.13: 1.022 there;
     # with the split residual weights below, 0.15: 49_02 1.006 -> 0.998, skating median
-    # 0.23 -> 0.26 of the input's.
-    tangential_speed: float = 0.15
+    # 0.23 -> 0.26 of the input's. With hold_delay (below) and anchor gain 3 (worst MPJPE of
+    # the bench; skating median): 0.15: 0.997, 0.248; 0.14: 0.996, 0.236; 0.12: 0.995, 0.213.
+    tangential_speed: float = 0.12
     # A planted point's horizontal target (its anchor) is the median of the kinematic point's
     # positions over the last anchor_frames frames of the plant (so a wrongly flagged moving
     # foot is followed, and one outlier of Stage I's does not move it). The point slides
@@ -94,9 +95,18 @@ class PhysicsConfig:
     # back across its landing error too hard against the leg (49_02: MPJPE 1.10 of the
     # input's, walks 1.02-1.03); 3: 1.06 and 0.99-1.01; 0 (no anchor): standing 14_37 1.038.
     # A running mean (each frame weighing at least 0.1) instead of the median: 14_37 1.011 ->
-    # 0.997. With sigma 0.15, gain 2 instead of 3: worst MPJPE 1.000 -> 0.997.
+    # 0.997. With sigma 0.15, gain 2 instead of 3: worst MPJPE 1.000 -> 0.997; with sigma
+    # 0.12 and hold_delay, gain 3: 0.995, 2.5: 0.996.
     anchor_frames: int = 10
-    anchor_gain: float = 2.0  # 1/s
+    anchor_gain: float = 3.0  # 1/s
+    # A flagged point bears load from its first flagged frame but is held to sigma only from
+    # the next: Stage II's flag can come on a frame before the foot stops (a runner's foot
+    # still moving at 1-3 m/s), and stopping it dead there leaves the leg behind the body.
+    # Measured with sigma 0.12 and gain 3, without the delay -> with it: on the shipped flags
+    # worst MPJPE 0.992 -> 0.995 of the input's, skating median 0.198 -> 0.213, the capture
+    # benchmark's 640x480 skating 0.286 -> 0.271 (pose2sim 0.241 -> 0.242); on the flags of a
+    # network trained on other labels (early on a run's touchdowns) 16_35 1.029 -> under 0.99.
+    hold_delay: int = 1  # frames
     # A flagged point farther than this from its kinematic position is not held: the flag is
     # wrong (a spin on the ball of the foot, a shuffle) and holding it twists the leg apart
     # (measured: 0.8 m ankle errors in a pirouette). Stage I's foot noise is a few cm.
@@ -238,16 +248,28 @@ class _BoxQP:
         n = c.shape[0]
         solver = self._solvers.get(n)
         if solver is None:
-            solver = piqp.DenseSolver()
-            solver.settings.verbose = False
-            h_u = None if G is None else np.zeros(G.shape[0])
-            solver.setup(P, c, None, None, G, None, h_u, lower, upper)
-            self._solvers[n] = solver
+            solver = self._solvers[n] = _setup_solver(P, c, lower, upper, G)
         else:
             solver.update(P=P, c=c, x_l=lower, x_u=upper)
-        if solver.solve() != piqp.PIQP_SOLVED:
-            return None
-        return solver.result.x
+        if solver.solve() == piqp.PIQP_SOLVED:
+            return solver.result.x
+        # These problems are always feasible (a box, a cone through 0), yet with Eq. 10's
+        # ill-conditioned P (condition 4e6: a foot's two points share a body) piqp's Ruiz
+        # scaling can report a box infeasible (measured: 1 frame in 49_02 with sigma 0.12);
+        # unscaled, the same problem solves, and agrees with scipy's BVLS.
+        unscaled = _setup_solver(P, c, lower, upper, G, preconditioner_iter=0)
+        return unscaled.result.x if unscaled.solve() == piqp.PIQP_SOLVED else None
+
+
+def _setup_solver(P: FloatArray, c: FloatArray, lower: FloatArray, upper: FloatArray,
+                  G: FloatArray | None, **settings: int) -> piqp.DenseSolver:
+    solver = piqp.DenseSolver()
+    solver.settings.verbose = False
+    for name, value in settings.items():
+        setattr(solver.settings, name, value)
+    h_u = None if G is None else np.zeros(G.shape[0])
+    solver.setup(P, c, None, None, G, None, h_u, lower, upper)
+    return solver
 
 
 def _friction_pyramid(n_points: int, mu_bar: float) -> FloatArray:
@@ -365,6 +387,7 @@ class PhysicsOptimiser:
         self._anchor = np.zeros((_N_CONTACTS, 2))  # planted points' horizontal targets, m
         self._recent = np.zeros((self.config.anchor_frames, _N_CONTACTS, 2))  # the points' last kinematic positions
         self._planted_frames = np.zeros(_N_CONTACTS)  # frames each point has been flagged, 0 if not
+        self._settling = np.zeros(_N_CONTACTS, bool)  # flagged, but not yet held to sigma (hold_delay)
         self._demand: FloatArray | None = None  # Eq. 7's low-passed root wrench demand, N and N m
         self.report = PhysicsReport()
 
@@ -417,6 +440,7 @@ class PhysicsOptimiser:
         kinematic = np.array([data.oMf[i].translation for i in self._contact_ids])
         held = flags & self._within_release(simulated, kinematic)
         self._planted_frames = np.where(held, self._planted_frames + 1.0, 0.0)
+        self._settling = held & (self._planted_frames <= self.config.hold_delay)
         frames = self._recent.shape[0]
         self._recent[self.report.frames % frames] = kinematic[:, :2]
         for point in np.flatnonzero(held):
@@ -530,7 +554,7 @@ class PhysicsOptimiser:
             qddot = dpotrs(factor, self._acceleration_weight * qddot_des - MW @ h, lower=1)[0]
             if k:
                 qddot = self._constrain_contacts(factor, qddot, Jc, velocity[in_contact], heights[in_contact],
-                                                 drift[in_contact], planted[in_contact],
+                                                 drift[in_contact], (planted & ~self._settling)[in_contact],
                                                  self._anchor[in_contact] - points[in_contact, :2])
             # A free point that these accelerations would drive into the floor is a contact too.
             landing = ~in_contact & (coasting + dt * dt * (J[:, 2] @ qddot) < 0.0)

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import numpy as np
+import piqp
 import pytest
+from scipy.optimize import lsq_linear
 
 from physcap.character import Character
 from physcap.errors import ConfigError
@@ -131,6 +134,40 @@ def test_foot_in_contact_slides_at_most_sigma_per_time(character: Character) -> 
     assert out[-1].q[0] > 0.05  # the body still followed (leaning), not held
     lag = np.linalg.norm(feet[-1, :, :2] - character.contact_points(slide[-1])[:, :2], axis=1)
     assert np.all(lag < optimiser.config.release_distance)
+
+
+def test_foot_flagged_while_still_moving_is_held_from_its_next_frame(character: Character) -> None:
+    # Stage II's flag often comes on a frame before the foot stops: the input glides at
+    # 1 m/s unflagged, then is flagged and stops.
+    q0 = character.neutral_q()
+    glide = [q0 + np.r_[0.04 * min(f, 10), np.zeros(42)] for f in range(16)]
+    states = [ContactState(f / 25.0, np.zeros(5)) for f in range(10)] + [MOVING_CONTACT] * 6
+    steps = {}
+    for delay in (0, 1):
+        optimiser = PhysicsOptimiser(character, 25.0, PhysicsConfig(hold_delay=delay))
+        out = [optimiser.process(pose(f / 25.0, q), s) for f, (q, s) in enumerate(zip(glide, states))]
+        assert all(o.status == "ok" for o in out)
+        feet = np.array([character.contact_points(o.q)[:, :2] for o in out])
+        steps[delay] = np.linalg.norm(np.diff(feet, axis=0), axis=-1)  # steps[d][f - 1]: frame f's
+        bound = 1.05 * optimiser.n_steps * optimiser.config.tangential_speed * optimiser.dt
+    assert steps[0][9:].max() <= bound  # held from the flag on
+    assert steps[1][9].max() > 2.0 * bound  # the first flagged frame slows the foot, not stops it
+    assert steps[1][10:].max() <= bound
+
+
+def test_box_qp_that_piqp_scales_into_infeasibility_is_solved_unscaled() -> None:
+    # Eq. 10's condensed QP from a frame of the bench's 49_02 (condition number 4e6).
+    problem = np.load(Path(__file__).parent / "data" / "ill_conditioned_box_qp.npz")
+    P, c, lower, upper = (problem[k] for k in ("P", "c", "lower", "upper"))
+    scaled = piqp.DenseSolver()
+    scaled.settings.verbose = False
+    scaled.setup(P, c, None, None, None, None, None, lower, upper)
+    assert scaled.solve() == piqp.PIQP_PRIMAL_INFEASIBLE  # what piqp 0.6.4 reports
+    x = _BoxQP().solve(P, c, lower, upper)
+    L = np.linalg.cholesky(P)
+    reference = lsq_linear(L.T, -np.linalg.solve(L, c), bounds=(lower, upper), method="bvls").x
+    np.testing.assert_allclose(x, reference, atol=1e-4 * np.abs(reference).max())
+    assert np.all(x >= lower - 1e-9) and np.all(x <= upper + 1e-9)
 
 
 def test_nearest_euler_is_the_same_rotation_nearest_the_reference() -> None:
@@ -270,12 +307,13 @@ def test_failed_qp_falls_back_to_the_kinematic_pose_logged_once(
 
 def test_diverging_state_falls_back_and_recovers(character: Character) -> None:
     q0 = character.neutral_q()
-    jump = [q0, q0] + [q0 + np.r_[3.0, np.zeros(42)]] * 4  # a lost track: the input teleports
+    jump = [q0, q0] + [q0 + np.r_[3.0, np.zeros(42)]] * 8  # a lost track: the input teleports
     optimiser = PhysicsOptimiser(character, 25.0)
     out = run(optimiser, jump, MOVING_CONTACT)
     assert out[2].status.startswith("fallback: the simulated root drifted")
     np.testing.assert_allclose(out[2].q, jump[2], atol=1e-12)
-    assert out[-1].status == "ok" and np.abs(out[-1].q - jump[-1]).max() < 0.05
+    # After the fallbacks the gap peaks at 55-60 mm (the state restarts at the jump's velocity) and closes.
+    assert out[-1].status == "ok" and np.abs(out[-1].q - jump[-1]).max() < 0.03
     assert 1 <= optimiser.report.fallback_frames <= 2
 
 
