@@ -194,8 +194,10 @@ class PhysicsConfig:
     # input's 17). 0.02 s: 1.037 there, walking step peak 1.26 -> 1.35 BW; 0 (no low-pass):
     # 1.024 but walking peaks 1.51 BW, over the 1.5 target. With sigma 0.13 m/s, 0.01 s (one
     # step: each step's demand weighs half): worst clip 1.027 -> 1.020 (16_35 1.019), walking
-    # step peak 1.40 -> 1.46 BW, standing 0.98 -> 1.01 BW.
-    force_smoothing_time: float = 0.01  # s; 0 fits every step's demand as it is
+    # step peak 1.40 -> 1.46 BW, standing 0.98 -> 1.01 BW. With the hold from the second
+    # flagged frame (hold_delay), 0.02 s: walking step peak 1.42 -> 1.35 BW, worst clip 0.995
+    # -> 0.997 (16_35 no longer the worst); 0.015 s: 1.39 BW, 0.996. Gait labs measure 1.1-1.3 BW.
+    force_smoothing_time: float = 0.02  # s; 0 fits every step's demand as it is
     # Share of a point's depth below the floor undone per step. At 0.5 a foot that the held
     # contact's linearised constraints let sink a few millimetres stayed under the 1 mm PNP
     # tolerance for a frame (the real sports2d clip: 5 of 230 frames, PNP 97.8 %); at 1.0 none
