@@ -1,13 +1,14 @@
 """Stage II: foot-contact and motion-state detection from 2D keypoints (paper Sec. 4.2).
 
-A small causal temporal convolutional network reads the 18 body landmarks of the last
-``WINDOW`` = 7 frames and gives five probabilities in ``STATE_NAMES`` order (heel and forefoot
-contact of each foot, stationary). Per frame it sees, in units of the person's torso length
+A small causal temporal convolutional network reads the 18 body landmarks of ``WINDOW`` = 7
+frames, the current one and earlier ones about 1/30 s apart (``window_strides``), and gives
+five probabilities in ``STATE_NAMES`` order (heel and forefoot contact of each foot,
+stationary). Per frame it sees, in units of the person's torso length
 in the image (so the camera's distance and focal length drop out):
 
 - the pose relative to the current hip centre;
 - each foot keypoint's track over the window relative to its current position, its velocity
-  from the previous frame (per 30 fps frame), and its height above the lowest foot keypoint
+  from the window's previous frame (per 30 fps frame), and its height above the lowest foot keypoint
   of that frame (measured in a prototype: the feet's own motion carries far more than the
   normalised pose);
 - each foot's heel -> toe tip and ankle -> heel vectors (the foot's pitch: a heel lifting
@@ -22,8 +23,8 @@ held-out subjects that gained on almost every flag and category (seed 0: walk he
 +0.011, jump left heel +0.012, dance right heel +0.026, stationary +0.016; three seeds in the
 model card) for a second forward pass per frame.
 
-A foot whose keypoints moved faster than ``FOOT_SPEED_LIMIT`` from the previous frame is
-not in contact, whatever the network says (``moving_feet``).
+A foot whose keypoints moved faster than ``FOOT_SPEED_LIMIT`` from the window's previous frame
+is not in contact, whatever the network says (``moving_feet``).
 
 ``ContactDetector`` is the live stage (one frame in, earlier frames buffered);
 ``predict_sequence`` runs whole sequences at once. Training lives in
@@ -59,6 +60,19 @@ _FOOT_VECTORS = [
 ]
 N_FEATURES = 2 * len(INPUT_POINTS) + 5 * len(FOOT_POINTS) + 2 * len(_FOOT_VECTORS) + 3 + len(INPUT_POINTS) + 1
 TIME_UNIT = 1.0 / 30.0  # time offsets are given in 30 fps frames
+# Above about 45 fps the window's frames are taken 2 (or more) apart, about TIME_UNIT, so a
+# window spans 0.2 s at any rate (``window_strides``); training still reads consecutive frames
+# of its 25, 30 and 60 fps views (trained on every 2nd frame at 60 fps, the network gained
+# nothing: model card). Measured on the held-out subjects, the same weights with the stride
+# (thresholds recalibrated with it), 3 seeds on the evaluation's views and on 6 others: jump
+# left heel +0.002 to +0.014, dance right forefoot +0.012 to +0.059, stationary +0.007 to
+# +0.010, dance right heel -0.006 to -0.031, walk heels -0.011 to +0.012.
+MAX_STRIDE = 4  # 120 fps
+# The live stage buffers the frames the widest window reaches back over; each stride's window
+# are its newest frame and every stride-th one before it.
+_LIVE_SPAN = (WINDOW - 1) * MAX_STRIDE + 1
+_LIVE_WINDOWS = {stride: np.arange(_LIVE_SPAN - 1 - stride * (WINDOW - 1), _LIVE_SPAN, stride)
+                 for stride in range(1, MAX_STRIDE + 1)}
 # The flags of the mirror image in STATE_NAMES order: its left foot is the right one.
 MIRRORED_STATES = [STATE_NAMES.index(other_side(name)) for name in STATE_NAMES]
 # A planted foot stands still in a static camera's image. The network reads each foot
@@ -110,9 +124,21 @@ def window_features(image_xy: FloatArray, confidence: FloatArray, times: FloatAr
     return np.ascontiguousarray(features.transpose(0, 2, 1), dtype=np.float32)
 
 
-def causal_windows(n_frames: int) -> NDArray[np.intp]:
-    """(F, WINDOW) frame indices of each frame's window; the first frames repeat frame 0."""
-    return np.maximum(np.arange(n_frames)[:, None] + np.arange(1 - WINDOW, 1), 0)
+def window_strides(times: FloatArray) -> NDArray[np.intp]:
+    """(F,) frames between the frames of each frame's window, from the frame rate over its last
+    ``WINDOW - 1`` intervals (a mean: one dropped frame does not change it), so that they lie
+    about ``TIME_UNIT`` apart."""
+    frames = np.arange(len(times))
+    lookback = np.minimum(frames, WINDOW - 1)
+    interval = (times - times[frames - lookback]) / np.maximum(lookback, 1)
+    stride = np.rint(TIME_UNIT / np.maximum(interval, 1e-6))
+    return np.where(lookback > 0, np.clip(stride, 1, MAX_STRIDE), 1).astype(np.intp)
+
+
+def causal_windows(n_frames: int, strides: NDArray[np.intp] | int = 1) -> NDArray[np.intp]:
+    """(F, WINDOW) frame indices of each frame's window, its frames ``strides`` (per frame, or
+    one for all) apart; the first frames repeat frame 0."""
+    return np.maximum(np.arange(n_frames)[:, None] + np.reshape(strides, (-1, 1)) * np.arange(1 - WINDOW, 1), 0)
 
 
 class ContactNet(nn.Module):
@@ -181,7 +207,7 @@ def window_probabilities(model: ContactNet, image_xy: FloatArray, confidence: Fl
 def predict_sequence(model: ContactNet, image_xy: FloatArray, confidence: FloatArray, times: FloatArray) -> FloatArray:
     """Probabilities (F, 5) for a whole sequence of pixels (F, 18, 2), confidences (F, 18),
     times (F,), each frame from itself and its past only (as live)."""
-    windows = causal_windows(len(times))
+    windows = causal_windows(len(times), window_strides(times))
     return window_probabilities(model, image_xy[windows], confidence[windows], times[windows])
 
 
@@ -197,9 +223,9 @@ class ContactDetector:
 
     def reset(self) -> None:
         """Forget the buffered frames (a new shot or a new person)."""
-        self._xy = np.zeros((1, WINDOW, len(INPUT_POINTS), 2))
-        self._confidence = np.zeros((1, WINDOW, len(INPUT_POINTS)))
-        self._times = np.zeros((1, WINDOW))
+        self._xy = np.zeros((_LIVE_SPAN, len(INPUT_POINTS), 2))
+        self._confidence = np.zeros((_LIVE_SPAN, len(INPUT_POINTS)))
+        self._times = np.zeros(_LIVE_SPAN)
         self._count = 0
 
     def _input_index(self, convention: str, n_keypoints: int) -> NDArray[np.intp]:
@@ -218,19 +244,28 @@ class ContactDetector:
     def process(self, keypoints: Keypoints) -> ContactState:
         """Contact and stationary probabilities of the newest frame."""
         index = self._input_index(keypoints.convention, keypoints.image_xy.shape[0])
-        if self._count and keypoints.t <= self._times[0, -1]:
-            raise FormatError(f"keypoints at t={keypoints.t} do not follow t={self._times[0, -1]}")
-        if self._count == 0:  # the first frame fills the whole window, as in training
-            self._xy[0] = keypoints.image_xy[index]
-            self._confidence[0] = keypoints.confidence[index]
-            self._times[0] = keypoints.t
+        if self._count and keypoints.t <= self._times[-1]:
+            raise FormatError(f"keypoints at t={keypoints.t} do not follow t={self._times[-1]}")
+        if self._count == 0:  # the first frame fills the whole buffer, as in training
+            self._xy[:] = keypoints.image_xy[index]
+            self._confidence[:] = keypoints.confidence[index]
+            self._times[:] = keypoints.t
         else:
-            self._xy[0, :-1] = self._xy[0, 1:]
-            self._confidence[0, :-1] = self._confidence[0, 1:]
-            self._times[0, :-1] = self._times[0, 1:]
-            self._xy[0, -1] = keypoints.image_xy[index]
-            self._confidence[0, -1] = keypoints.confidence[index]
-            self._times[0, -1] = keypoints.t
+            self._xy[:-1] = self._xy[1:]
+            self._confidence[:-1] = self._confidence[1:]
+            self._times[:-1] = self._times[1:]
+            self._xy[-1] = keypoints.image_xy[index]
+            self._confidence[-1] = keypoints.confidence[index]
+            self._times[-1] = keypoints.t
         self._count += 1
-        probabilities = window_probabilities(self.model, self._xy, self._confidence, self._times)[0]
+        # window_strides' rule for the newest frame, on scalars (the live path runs it every frame).
+        lookback = min(self._count - 1, WINDOW - 1)
+        stride = 1
+        if lookback:
+            interval = (self._times[-1] - self._times[-1 - lookback]) / lookback
+            stride = int(min(max(round(TIME_UNIT / max(interval, 1e-6)), 1), MAX_STRIDE))
+        # The buffer's first frames repeat the clip's first frame, as causal_windows does.
+        window = _LIVE_WINDOWS[stride]
+        probabilities = window_probabilities(self.model, self._xy[None, window], self._confidence[None, window],
+                                             self._times[None, window])[0]
         return ContactState(keypoints.t, probabilities, self.threshold)

@@ -17,7 +17,7 @@ from physcap import contact_training as ct
 from physcap.contact_data import INPUT_POINTS, MIRROR, load_views
 from physcap.contacts import (
     DEFAULT_WEIGHTS, FOOT_SPEED_LIMIT, MIRRORED_STATES, ContactDetector, causal_windows, load_model, moving_feet,
-    predict_sequence, torso_lengths, window_probabilities,
+    predict_sequence, torso_lengths, window_probabilities, window_strides,
 )
 from physcap.errors import ConfigError, FormatError
 from physcap.records import Keypoints
@@ -54,6 +54,25 @@ def test_live_stage_matches_the_batch_function_and_resets(walk_view) -> None:
     np.testing.assert_allclose(detector.process(frames[0]).probabilities, batch[0], atol=1e-5)
     with pytest.raises(FormatError, match="do not follow"):
         detector.process(frames[0])
+
+
+def test_windows_step_about_a_thirtieth_of_a_second_at_any_rate(tmp_path: Path) -> None:
+    assert [window_strides(np.arange(8) / fps)[-1] for fps in (25, 30, 50, 60, 120, 240)] == [1, 1, 2, 2, 4, 4]
+    dropped = np.delete(np.arange(20) / 30.0, [10, 14])  # 30 fps, two frames dropped
+    assert np.all(window_strides(dropped) == 1)
+    assert window_strides(np.arange(3) / 60.0).tolist() == [1, 2, 2]  # from the frames there are
+    np.testing.assert_array_equal(causal_windows(14, 2)[13], [1, 3, 5, 7, 9, 11, 13])
+    np.testing.assert_array_equal(causal_windows(14, 2)[3], [0, 0, 0, 0, 0, 1, 3])
+    (tmp_path / "02_01.bvh").symlink_to(CMU / "02_01.bvh")
+    view = load_views(tmp_path, 1, ct.EVAL_SEED, fps=60.0)[0]
+    detector = ContactDetector()
+    live = np.array([detector.process(k).probabilities for k in view.keypoints()])
+    batch = predict_sequence(detector.model, view.image_xy, view.confidence, view.times)
+    np.testing.assert_allclose(live, batch, atol=1e-5)
+    every_frame = causal_windows(len(view.times))
+    consecutive = window_probabilities(detector.model, view.image_xy[every_frame], view.confidence[every_frame],
+                                       view.times[every_frame])
+    assert np.abs(consecutive - batch).max() > 0.1  # at 60 fps the window skips every other frame
 
 
 def test_a_mirrored_view_gets_the_other_feet_flags(walk_view) -> None:
