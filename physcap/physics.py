@@ -105,8 +105,8 @@ class PhysicsConfig:
     # Measured with sigma 0.12 and gain 3, without the delay -> with it: on the flags shipped
     # before Stage II's window stride, worst MPJPE 0.992 -> 0.995 of the input's, skating median
     # 0.198 -> 0.213, the capture's 640x480 skating 0.286 -> 0.271 (pose2sim 0.241 -> 0.242, on
-    # recorded keypoints); on the flags of a
-    # network trained on other labels (early on a run's touchdowns) 16_35 1.029 -> under 0.99.
+    # recorded keypoints); on the flags of a network trained on other labels (early on a run's
+    # touchdowns) 16_35 1.029 -> under 0.99.
     hold_delay: int = 1  # frames
     # A flagged point farther than this from its kinematic position is not held: the flag is
     # wrong (a spin on the ball of the foot, a shuffle) and holding it twists the leg apart
