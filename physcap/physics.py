@@ -390,7 +390,6 @@ class PhysicsOptimiser:
         self._anchor = np.zeros((_N_CONTACTS, 2))  # planted points' horizontal targets, m
         self._recent = np.zeros((self.config.anchor_frames, _N_CONTACTS, 2))  # the points' last kinematic positions
         self._planted_frames = np.zeros(_N_CONTACTS)  # frames each point has been flagged, 0 if not
-        self._settling = np.zeros(_N_CONTACTS, bool)  # flagged, but not yet held to sigma (hold_delay)
         self._demand: FloatArray | None = None  # Eq. 7's low-passed root wrench demand, N and N m
         self.report = PhysicsReport()
 
@@ -443,7 +442,6 @@ class PhysicsOptimiser:
         kinematic = np.array([data.oMf[i].translation for i in self._contact_ids])
         held = flags & self._within_release(simulated, kinematic)
         self._planted_frames = np.where(held, self._planted_frames + 1.0, 0.0)
-        self._settling = held & (self._planted_frames <= self.config.hold_delay)
         frames = self._recent.shape[0]
         self._recent[self.report.frames % frames] = kinematic[:, :2]
         for point in np.flatnonzero(held):
@@ -530,6 +528,7 @@ class PhysicsOptimiser:
         coasting = heights + dt * velocity[:, 2] + 0.5 * dt * dt * drift[:, 2]
         touching = np.minimum(heights, coasting) <= 0.0
         planted = flags & (heights < cfg.contact_height)
+        held_to_sigma = planted & (self._planted_frames > cfg.hold_delay)  # bears load either way
         in_contact = planted | touching
         M = pin.crba(model, data, q)
         M[self._lower_triangle] = M.T[self._lower_triangle]
@@ -557,7 +556,7 @@ class PhysicsOptimiser:
             qddot = dpotrs(factor, self._acceleration_weight * qddot_des - MW @ h, lower=1)[0]
             if k:
                 qddot = self._constrain_contacts(factor, qddot, Jc, velocity[in_contact], heights[in_contact],
-                                                 drift[in_contact], (planted & ~self._settling)[in_contact],
+                                                 drift[in_contact], held_to_sigma[in_contact],
                                                  self._anchor[in_contact] - points[in_contact, :2])
             # A free point that these accelerations would drive into the floor is a contact too.
             landing = ~in_contact & (coasting + dt * dt * (J[:, 2] @ qddot) < 0.0)
