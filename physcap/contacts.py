@@ -258,14 +258,10 @@ class ContactDetector:
             self._confidence[-1] = keypoints.confidence[index]
             self._times[-1] = keypoints.t
         self._count += 1
-        # window_strides' rule for the newest frame, on scalars (the live path runs it every frame).
-        lookback = min(self._count - 1, WINDOW - 1)
-        stride = 1
-        if lookback:
-            interval = (self._times[-1] - self._times[-1 - lookback]) / lookback
-            stride = int(min(max(round(TIME_UNIT / max(interval, 1e-6)), 1), MAX_STRIDE))
-        # The buffer's first frames repeat the clip's first frame, as causal_windows does.
-        window = _LIVE_WINDOWS[stride]
+        # The newest frame's stride from the frames received so far (the buffer's older slots
+        # repeat the first frame, as causal_windows repeats frame 0).
+        received = self._times[-min(self._count, WINDOW):]
+        window = _LIVE_WINDOWS[int(window_strides(received)[-1])]
         probabilities = window_probabilities(self.model, self._xy[None, window], self._confidence[None, window],
                                              self._times[None, window])[0]
         return ContactState(keypoints.t, probabilities, self.threshold)
