@@ -60,6 +60,28 @@ _FOOT_VECTORS = [
 ]
 N_FEATURES = 2 * len(INPUT_POINTS) + 5 * len(FOOT_POINTS) + 2 * len(_FOOT_VECTORS) + 3 + len(INPUT_POINTS) + 1
 TIME_UNIT = 1.0 / 30.0  # time offsets are given in 30 fps frames
+
+
+def _feature_mirror() -> tuple[NDArray[np.intp], NDArray[np.float32]]:
+    """Channel index and sign that turn a window's features into its mirror image's (x negated,
+    left and right swapped), block by block in ``window_features``'s order: every feature is
+    relative, so the mirror image's are the same numbers, reordered, with x negated."""
+    foot_mirror = [FOOT_POINTS.index(MIRROR[i]) for i in FOOT_POINTS]
+    vector_mirror = [_FOOT_VECTORS.index((MIRROR[a], MIRROR[b])) for a, b in _FOOT_VECTORS]
+    # (source order, values per item) of pose, track, velocity, height, geometry, hip track,
+    # depth change, confidence, time offset
+    blocks = [(MIRROR, 2), (foot_mirror, 2), (foot_mirror, 2), (foot_mirror, 1), (vector_mirror, 2),
+              ([0], 2), ([0], 1), (MIRROR, 1), ([0], 1)]
+    index, sign, start = [], [], 0
+    for order, width in blocks:
+        for item in order:
+            index += [start + width * item + axis for axis in range(width)]
+            sign += [-1.0 if width == 2 and axis == 0 else 1.0 for axis in range(width)]
+        start += width * len(order)
+    return np.array(index), np.array(sign, dtype=np.float32)
+
+
+_MIRROR_FEATURES, _MIRROR_SIGNS = _feature_mirror()
 # Above about 45 fps the window's frames are taken 2 (or more) apart, about TIME_UNIT, so a
 # window spans 0.2 s at any rate (``window_strides``); training still reads consecutive frames
 # of its 25, 30 and 60 fps views (trained on every 2nd frame at 60 fps, the network gained
@@ -190,15 +212,14 @@ def window_probabilities(model: ContactNet, image_xy: FloatArray, confidence: Fl
     """Probabilities (N, 5) of windows of pixels (N, T, 18, 2), confidences (N, T, 18) and
     times (N, T): the mean logit of each window and its mirror image; 0 for the contacts of a
     foot that moved too fast (``moving_feet``)."""
-    # Negating x mirrors the view: every feature is relative, so the image width drops out.
-    mirrored = image_xy[:, :, MIRROR] * np.array([-1.0, 1.0])
-    features = window_features(np.concatenate((image_xy, mirrored)),
-                               np.concatenate((confidence, confidence[:, :, MIRROR])), np.concatenate((times, times)))
-    n = image_xy.shape[0]
-    # Two calls, not one on both halves: oneDNN's convolution of a batch of 2 costs 3.5 times
-    # a batch of 1 (measured 0.24 vs 0.07 ms), which a live frame would pay.
+    features = window_features(image_xy, confidence, times)
+    # The mirror image's features reordered from these rather than computed from mirrored
+    # keypoints: the same numbers (a test checks), and one window's call 0.375 -> 0.337 ms.
+    mirrored = features[:, _MIRROR_FEATURES] * _MIRROR_SIGNS[:, None]
+    # Two calls, not one on both: oneDNN's convolution of a batch of 2 costs 3.5 times a
+    # batch of 1 (measured 0.24 vs 0.07 ms), which a live frame would pay.
     with torch.inference_mode():
-        seen, mirror = (model(half) for half in torch.from_numpy(features).split(n))
+        seen, mirror = model(torch.from_numpy(features)), model(torch.from_numpy(mirrored))
         probabilities = torch.sigmoid(0.5 * (seen + mirror[:, MIRRORED_STATES])).numpy().astype(np.float64)
     probabilities[:, _SIDE_CONTACTS] *= ~moving_feet(image_xy, times)[:, :, None]
     return probabilities

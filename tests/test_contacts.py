@@ -16,8 +16,9 @@ from shared_paths import CMU
 from physcap import contact_training as ct
 from physcap.contact_data import INPUT_POINTS, MIRROR, load_views
 from physcap.contacts import (
-    DEFAULT_WEIGHTS, FOOT_SPEED_LIMIT, MIRRORED_STATES, ContactDetector, causal_windows, load_model, moving_feet,
-    predict_sequence, torso_lengths, window_probabilities, window_strides,
+    _MIRROR_FEATURES, _MIRROR_SIGNS, DEFAULT_WEIGHTS, FOOT_SPEED_LIMIT, MIRRORED_STATES, N_FEATURES,
+    ContactDetector, causal_windows, load_model, moving_feet, predict_sequence, torso_lengths, window_features,
+    window_probabilities, window_strides,
 )
 from physcap.errors import ConfigError, FormatError
 from physcap.records import Keypoints
@@ -85,6 +86,18 @@ def test_a_mirrored_view_gets_the_other_feet_flags(walk_view) -> None:
     mirrored = predict_sequence(model, mirrored_xy, walk_view.confidence[:, list(MIRROR)], walk_view.times)
     np.testing.assert_allclose(mirrored, seen[:, MIRRORED_STATES], atol=1e-5)
     assert np.abs(seen[:, 0] - seen[:, 2]).max() > 0.5  # the feet differ: the swap is seen
+
+
+def test_a_windows_mirror_features_are_its_features_reordered(walk_view) -> None:
+    """The live path takes the mirror image's features from the window's own (``_MIRROR_FEATURES``):
+    they are exactly the features of the mirrored keypoints."""
+    windows = causal_windows(len(walk_view.times))
+    xy, confidence = walk_view.image_xy[windows], walk_view.confidence[windows]
+    times = walk_view.times[windows]
+    features = window_features(xy, confidence, times)
+    mirrored = window_features(xy[:, :, list(MIRROR)] * [-1.0, 1.0], confidence[:, :, list(MIRROR)], times)
+    assert sorted(_MIRROR_FEATURES) == list(range(N_FEATURES))  # a permutation
+    np.testing.assert_array_equal(features[:, _MIRROR_FEATURES] * _MIRROR_SIGNS[:, None], mirrored)
 
 
 def test_a_foot_moving_fast_in_the_image_is_not_in_contact(walk_view) -> None:
