@@ -286,19 +286,23 @@ def physics_bench(
         help="Clip names (repeat or comma-separate); default: 12 clips of walking, running, jumping, "
              "standing and dancing.")] = None,
     json_output: Annotated[bool, typer.Option("--json", help="Print the results as JSON only.")] = False,
+    draw: Annotated[int, typer.Option(
+        min=0, help="Draw of the Stage-I-like errors: 0 is the reference; others show how much a result "
+                    "rests on one draw.")] = 0,
 ) -> None:
     """Stage III's plausibility benchmark: a Stage-I-like input from mocap, its metrics and Stage III's."""
     import json
 
-    from .physics_bench import format_clip, format_targets, run_bench
+    from .physics_bench import ErrorModel, format_clip, format_targets, run_bench
 
     names = [n for value in clips or [] for n in value.split(",") if n]
     try:
         progress = None if json_output else lambda result: typer.echo(format_clip(result))
-        report = run_bench(mocap, names or None, progress=progress)
+        report = run_bench(mocap, names or None, progress=progress, errors=ErrorModel(draw=draw))
     except PhyscapError as error:
         raise fail(error) from error
     if json_output:
         typer.echo(json.dumps(report.to_json(), indent=1))
     else:
-        typer.echo("targets (over all clips):\n" + format_targets(report.targets))
+        drawn = f", error draw {draw}" if draw else ""
+        typer.echo(f"targets (over all clips{drawn}):\n" + format_targets(report.targets))

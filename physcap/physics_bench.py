@@ -80,6 +80,11 @@ class ErrorModel:
     max_floor_offset: float = 0.03  # m; each clip's input floor is off by U(-max, max)
     lean_deg: float = 6.0  # towards the camera, about the pelvis (monocular depth ambiguity)
     drop_probability: float = 0.02  # chance per frame that a dropout of 1-3 held frames starts
+    # Which draw of these errors: 0 is the reference the targets were met on. Other draws show
+    # how much a result rests on one draw: with draws 1-5 the shipped Stage II and III missed
+    # the MPJPE target on 1-5 clips each (worst 1.001-1.093 of the input's, 05_11 in four)
+    # and the standing force in two (0.78 and 0.82 BW).
+    draw: int = 0
     camera_distance: float = 6.0  # m, horizontal, from the clip's mean root position
     camera_height: float = 1.5  # m
     focal_px: float = 800.0  # virtual camera, 1280 x 720 pixels (77 degrees across)
@@ -216,7 +221,7 @@ def stage_one_points(rng: np.random.Generator, positions: FloatArray, names: Seq
 def prepare_clip(path: Path, category: str, model: ErrorModel = ErrorModel()) -> BenchClip:
     """Ground truth and a Stage-I-like kinematic input for one BVH clip."""
     mocap = load_points(path)
-    rng = np.random.default_rng(zlib.crc32(path.stem.encode()))
+    rng = np.random.default_rng(zlib.crc32(path.stem.encode()) + model.draw)
     character = Character(BodyDimensions.from_joint_positions(mocap.as_dict()))
     times, positions = resample(mocap, BENCH_FPS)
     gt_q = fit_sequence(character, mocap.names, positions)
@@ -387,15 +392,16 @@ def evaluate(results: list[ClipResult]) -> dict[str, dict[str, object]]:
 def run_bench(mocap_dir: Path, clips: Sequence[str] | None = None,
               contact_source: ContactSource = network_contacts,
               config: PhysicsConfig | None = None,
-              progress: Callable[[ClipResult], None] | None = None) -> BenchReport:
-    """Prepare and run every clip (default ``DEFAULT_CLIPS``) found in ``mocap_dir``."""
+              progress: Callable[[ClipResult], None] | None = None,
+              errors: ErrorModel = ErrorModel()) -> BenchReport:
+    """Prepare (with ``errors``) and run every clip (default ``DEFAULT_CLIPS``) found in ``mocap_dir``."""
     names = list(clips) if clips else list(DEFAULT_CLIPS)
     missing = [n for n in names if not (mocap_dir / f"{n}.bvh").exists()]
     if missing:
         raise ConfigError(f"{mocap_dir}: no clip(s) {', '.join(missing)} (expected NAME.bvh)")
     results = []
     for name in names:
-        clip = prepare_clip(mocap_dir / f"{name}.bvh", clip_category(mocap_dir, name))
+        clip = prepare_clip(mocap_dir / f"{name}.bvh", clip_category(mocap_dir, name), errors)
         results.append(run_clip(clip, contact_source, config))
         if progress is not None:
             progress(results[-1])

@@ -59,6 +59,18 @@ def test_without_errors_the_input_is_the_ground_truth(cmu_walk: Path) -> None:
     assert metrics.mpjpe(exact_joints, bench.joint_positions(clip.character, clip.gt_q)) < 5e-4
 
 
+def test_another_error_draw_changes_the_input_not_the_truth(walk_clip: bench.BenchClip, cmu_walk: Path) -> None:
+    inputs = np.array([p.q for p in walk_clip.inputs])
+    reference = bench.prepare_clip(cmu_walk, "walking", bench.ErrorModel(draw=0))
+    np.testing.assert_array_equal(np.array([p.q for p in reference.inputs]), inputs)
+    other = bench.prepare_clip(cmu_walk, "walking", bench.ErrorModel(draw=1))
+    np.testing.assert_array_equal(other.gt_q, walk_clip.gt_q)
+    gt = bench.joint_positions(walk_clip.character, walk_clip.gt_q)
+    drawn = bench.joint_positions(other.character, np.array([p.q for p in other.inputs]))
+    assert 0.02 < metrics.mpjpe(drawn, gt) < 0.1  # the same error model
+    assert np.abs(drawn - bench.joint_positions(walk_clip.character, inputs)).max() > 0.01
+
+
 def test_dropped_frames_hold_the_last_pose(cmu_walk: Path) -> None:
     clip = bench.prepare_clip(cmu_walk, "walking", bench.ErrorModel(drop_probability=0.3))
     held = [f for f, p in enumerate(clip.inputs) if not p.valid]
@@ -109,3 +121,6 @@ def test_physics_bench_command_prints_json(tmp_path: Path) -> None:
     missing = subprocess.run([sys.executable, "-m", "physcap", "physics", "bench", "--mocap", str(CMU),
                               "--clips", "99_99"], capture_output=True, text=True, timeout=60)
     assert missing.returncode == 2 and "no clip(s) 99_99" in missing.stderr
+    negative = subprocess.run([sys.executable, "-m", "physcap", "physics", "bench", "--mocap", str(CMU),
+                               "--draw", "-1"], capture_output=True, text=True, timeout=60)
+    assert negative.returncode == 2 and "--draw" in negative.stderr
