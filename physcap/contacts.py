@@ -58,22 +58,26 @@ _FOOT_VECTORS = [
     (INPUT_POINTS.index(f"{side}_{a}"), INPUT_POINTS.index(f"{side}_{b}"))
     for side in "lr" for a, b in (("heel", "toe_tip"), ("ankle", "heel"))
 ]
-N_FEATURES = 2 * len(INPUT_POINTS) + 5 * len(FOOT_POINTS) + 2 * len(_FOOT_VECTORS) + 3 + len(INPUT_POINTS) + 1
+_FOOT_MIRROR = tuple(FOOT_POINTS.index(MIRROR[i]) for i in FOOT_POINTS)
+_VECTOR_MIRROR = tuple(_FOOT_VECTORS.index((MIRROR[a], MIRROR[b])) for a, b in _FOOT_VECTORS)
+# The network input's blocks in their order (``window_features``): name, for each item the
+# item of the mirror image that it becomes (left and right swapped), and values per item
+# (2: image x and y).
+_FEATURE_BLOCKS = (
+    ("pose", MIRROR, 2), ("track", _FOOT_MIRROR, 2), ("velocity", _FOOT_MIRROR, 2), ("height", _FOOT_MIRROR, 1),
+    ("geometry", _VECTOR_MIRROR, 2), ("hip_track", (0,), 2), ("depth_change", (0,), 1),
+    ("confidence", MIRROR, 1), ("dt", (0,), 1),
+)
+N_FEATURES = sum(len(order) * width for _, order, width in _FEATURE_BLOCKS)
 TIME_UNIT = 1.0 / 30.0  # time offsets are given in 30 fps frames
 
 
 def _feature_mirror() -> tuple[NDArray[np.intp], NDArray[np.float32]]:
     """Channel index and sign that turn a window's features into its mirror image's (x negated,
-    left and right swapped), block by block in ``window_features``'s order: every feature is
-    relative, so the mirror image's are the same numbers, reordered, with x negated."""
-    foot_mirror = [FOOT_POINTS.index(MIRROR[i]) for i in FOOT_POINTS]
-    vector_mirror = [_FOOT_VECTORS.index((MIRROR[a], MIRROR[b])) for a, b in _FOOT_VECTORS]
-    # (source order, values per item) of pose, track, velocity, height, geometry, hip track,
-    # depth change, confidence, time offset
-    blocks = [(MIRROR, 2), (foot_mirror, 2), (foot_mirror, 2), (foot_mirror, 1), (vector_mirror, 2),
-              ([0], 2), ([0], 1), (MIRROR, 1), ([0], 1)]
+    left and right swapped): every feature is relative, so the mirror image's are the same
+    numbers, reordered, with x negated."""
     index, sign, start = [], [], 0
-    for order, width in blocks:
+    for _, order, width in _FEATURE_BLOCKS:
         for item in order:
             index += [start + width * item + axis for axis in range(width)]
             sign += [-1.0 if width == 2 and axis == 0 else 1.0 for axis in range(width)]
@@ -138,11 +142,9 @@ def window_features(image_xy: FloatArray, confidence: FloatArray, times: FloatAr
     depth_change = np.log(np.maximum(torso, 1.0) / scale[:, :, 0, 0])[..., None]  # ~ -log(depth ratio)
     dt = (times - times[:, -1:])[..., None] / TIME_UNIT
     n, t = image_xy.shape[:2]
-    features = np.concatenate(
-        (pose.reshape(n, t, -1), track.reshape(n, t, -1), velocity.reshape(n, t, -1), height,
-         geometry.reshape(n, t, -1), hip_track, depth_change, confidence, dt),
-        axis=2,
-    )
+    blocks = {"pose": pose, "track": track, "velocity": velocity, "height": height, "geometry": geometry,
+              "hip_track": hip_track, "depth_change": depth_change, "confidence": confidence, "dt": dt}
+    features = np.concatenate([blocks[name].reshape(n, t, -1) for name, _, _ in _FEATURE_BLOCKS], axis=2)
     return np.ascontiguousarray(features.transpose(0, 2, 1), dtype=np.float32)
 
 
