@@ -68,12 +68,27 @@ class CaptureOptions:
     rig_map: str | None = None  # a preset name or a map file; None: suggested from the rig's joint names
 
 
+@dataclass(frozen=True)
+class CapturedMotion:
+    """Per frame of a run: ``times`` (F,) s, Stage I's and the final ``q`` (F, 43), world frame,
+    whether Stage I had the subject (F,) and the support height (F,) world z."""
+
+    times: FloatArray
+    q_kinematic: FloatArray
+    q_final: FloatArray
+    valid: NDArray[np.bool_]
+    support: FloatArray
+
+
 @dataclass
 class CaptureResult:
-    """What a run produced: the report (also written as JSON when asked) and the files."""
+    """What a run produced: the report (also written as JSON when asked), the files, the
+    calibration used (character, intrinsics, floor) and the motion."""
 
     report: dict[str, object]
     written: list[Path] = field(default_factory=list)
+    calibration: Calibration | None = None
+    motion: CapturedMotion | None = None
 
 
 @dataclass
@@ -384,7 +399,9 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
         if options.report is not None:
             write_atomic(options.report, json.dumps(report, indent=2).encode())
             written.append(options.report)
-        return CaptureResult(report, written)
+        motion = CapturedMotion(times, np.array(track.q_kin), np.array(track.q_phys), np.array(track.valid),
+                                np.array(track.support))
+        return CaptureResult(report, written, calibration, motion)
     finally:
         if preview is not None:
             preview.abort()

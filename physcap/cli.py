@@ -306,3 +306,35 @@ def physics_bench(
     else:
         drawn = f", error draw {draw}" if draw else ""
         typer.echo(f"targets (over all clips{drawn}):\n" + format_targets(report.targets))
+
+
+eval_app = typer.Typer(help="Accuracy on real footage and on mocap seen by virtual cameras.", no_args_is_help=True)
+app.add_typer(eval_app, name="eval")
+
+
+@eval_app.command("footage")
+def eval_footage(
+    take: Annotated[Path, typer.Argument(help="A calibrated take laid out as Pose2Sim writes one (videos/, a "
+                                              "calibration .toml, pose-3d/*.trc).", exists=True, file_okay=False)],
+    views: Annotated[str | None, typer.Option(help="Only these input views, comma-separated (e.g. cam01).")] = None,
+    settings: Annotated[str, typer.Option(help="Settings to capture each view in, comma-separated: default, "
+                                               "intrinsics, calibrated.")] = ",".join(("default", "intrinsics",
+                                                                                          "calibrated")),
+    json_output: Annotated[bool, typer.Option("--json", help="Print the results as JSON only.")] = False,
+) -> None:
+    """Capture each view of a calibrated take in turn and score it against the take's 3D truth."""
+    import json
+
+    from .errors import ConfigError
+    from .footage_eval import SETTINGS, evaluate_take, format_results
+
+    try:
+        chosen = tuple(s for s in settings.split(",") if s)
+        unknown = sorted(set(chosen) - set(SETTINGS))
+        if unknown or not chosen:
+            raise ConfigError(f"--settings: expected some of {', '.join(SETTINGS)}, got {settings!r}")
+        view_names = None if views is None else tuple(v for v in views.split(",") if v)
+        results = evaluate_take(take, chosen, view_names, log=None if json_output else typer.echo)
+    except PhyscapError as error:
+        raise fail(error) from error
+    typer.echo(json.dumps(results, indent=1) if json_output else format_results(results))
