@@ -30,7 +30,7 @@ from .contacts import ContactDetector
 from .detect import ConsistentSides, MediaPipePose, SameSubject, has_person
 from .errors import ConfigError, FormatError
 from .files import write_atomic
-from .kinematic_fit import KinematicFitter
+from .kinematic_fit import FitConfig, KinematicFitter
 from .metrics import foot_skating, jitter, non_penetration
 from .physics import PhysicsOptimiser, PhysicsReport
 from .preview import PreviewWriter, SkeletonPainter, plot_contacts_and_forces
@@ -125,15 +125,24 @@ class _Physics:
     Before the first person, Stage I's placeholder pose is used.
 
     A frame where Stage III fell back to Stage I's pose is raised so that no contact point is
-    under the support (Stage I's feet can be anywhere, two metres under it while the support
-    has yet to follow a step down); Stage III's own state is left as its fallback set it.
+    under the support (Stage I's feet can be anywhere); Stage III's own state is left as its
+    fallback set it. Not while Stage I's feet are more than the support's ``drop`` under it:
+    the support is about to follow them down, and a body held up there would fall the whole
+    step in one frame when it does (2 m on sports2d).
+
+    The root moves at most ``max_root_speed`` (m/s, a running person's: Stage I's own limit,
+    ``FitConfig.max_root_speed``) from one output to the next unless the subject was lost:
+    Stage III's PD overshoots a reference that moves fast (up to 13 m/s following Stage I at
+    8 m/s on sports2d) and a restart can start it a little off the last pose.
     """
 
-    def __init__(self, character, fps: float, camera_position: FloatArray, lost_after: float = 0.1) -> None:
+    def __init__(self, character, fps: float, camera_position: FloatArray, lost_after: float = 0.1,
+                 max_root_speed: float = FitConfig().max_root_speed) -> None:
         self.character = character
         self.stage = PhysicsOptimiser(character, fps, camera_position=camera_position)
         self.support = SupportHeight(fps)
         self.lost_after = lost_after
+        self.max_root_speed = max_root_speed
         self.report = PhysicsReport()  # over the whole run, across restarts
         self.restarts = 0
         self._last_seen = -np.inf
@@ -142,9 +151,14 @@ class _Physics:
 
     def process(self, kinematic: KinematicPose, state: ContactState) -> PhysicsPose:
         """The final pose for one frame (world frame)."""
+        found = False
         if kinematic.valid:
-            moved = self.support.update(kinematic.t, self.character.contact_points(kinematic.q)[:, 2], state.contacts)
-            if not self._tracking or moved or kinematic.t - self._last_seen > self.lost_after:
+            found = not self._tracking or kinematic.t - self._last_seen > self.lost_after
+            if found:
+                self.support.forget()
+            points = self.character.contact_points(kinematic.q)
+            moved = self.support.update(kinematic.t, points, state.contacts)
+            if found or moved:
                 self._restart()
             self._last_seen = kinematic.t
         elif kinematic.t - self._last_seen > self.lost_after:
@@ -158,11 +172,27 @@ class _Physics:
         q[2] -= height
         pose = self.stage.process(replace(kinematic, q=q), state)
         q = pose.q.copy()
-        if pose.status.startswith("fallback"):
+        if pose.status.startswith("fallback") and not self.support.below:
             q[2] -= min(float(self.character.contact_points(q)[:, 2].min()), 0.0)
         q[2] += height
+        if self._last is not None and not found:
+            self._limit_root_speed(q, kinematic.t - self._last.t)
         self._last = replace(pose, q=q)
         return self._last
+
+    def _limit_root_speed(self, q: FloatArray, dt: float) -> None:
+        """Move ``q``'s root (in place) at most ``max_root_speed`` from the last output's over
+        ``dt`` seconds: up or down first, as Stage III's contacts hold the feet on the floor,
+        then across with what is left of the reach (scaling the whole step would sink them)."""
+        step = q[:3] - self._last.q[:3]
+        reach = self.max_root_speed * dt
+        if float(step @ step) <= reach * reach:
+            return
+        rise = float(np.clip(step[2], -reach, reach))
+        along = float(np.hypot(step[0], step[1]))
+        scale = np.sqrt(reach * reach - rise * rise) / along if along > 0.0 else 0.0
+        q[:2] = self._last.q[:2] + step[:2] * min(scale, 1.0)
+        q[2] = self._last.q[2] + rise
 
     def _restart(self) -> None:
         if self._tracking or self.stage.report.frames:

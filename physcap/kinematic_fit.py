@@ -68,6 +68,11 @@ class FitConfig:
     tolerance: float = 1e-3  # stop once an iteration lowers the cost by less than this share
     cold_iterations: int = 60  # the first frame, and after a gap
     reinit_after: float = 0.5  # seconds without a person before a cold restart
+    # The output root moves at most this fast (m/s) between frames with the subject: a running
+    # person's (running is 3-6 m/s, a fall from 2 m lands at 6.3 m/s; only a sprinter is
+    # faster). Faster steps are Stage I's errors: a cold start's depth settling over the first
+    # frames, a depth jump of a far subject. A cold start (after ``reinit_after``) is free.
+    max_root_speed: float = 8.0
     # E_anchor's depth is tracked (``DepthTracker``): the root's acceleration along the view
     # axis (m/s^2, standard deviation), the measurement noise's estimate window (frames) and
     # the innovation, in standard deviations, beyond which a measurement is clamped.
@@ -90,6 +95,8 @@ class FitConfig:
             raise ConfigError("fit: iterations must be >= 1 and min_keypoints >= 3")
         if self.depth_noise_window < 3:
             raise ConfigError("fit: depth_noise_window must be >= 3 frames")
+        if not self.max_root_speed > 0.0:  # inf: no limit (a batch fit that wants the raw root)
+            raise ConfigError(f"fit: max_root_speed must be positive, got {self.max_root_speed}")
 
 
 class OneEuroFilter:
@@ -370,9 +377,23 @@ class KinematicFitter:
             self._filter.reset()
         self._q_fit = q
         self._roots = [*self._roots[-1:], q[:3].copy()]
+        q_out = self._filter(q, keypoints.t, 1.0 / self.fps)
+        if not cold:
+            self._limit_root_speed(q_out, keypoints.t - self._last_valid_t)
         self._last_valid_t = keypoints.t
-        self._q_out = self._filter(q, keypoints.t, 1.0 / self.fps)
+        self._q_out = q_out
         return KinematicPose(keypoints.t, self._q_out, keypoints.image_xy, keypoints.confidence, True)
+
+    def _limit_root_speed(self, q: FloatArray, dt: float) -> None:
+        """Move ``q``'s root (in place) at most ``max_root_speed`` from the last output root
+        over ``dt`` seconds. The fit itself keeps the root the image gives, so the output
+        catches up with it at that speed; the limit is applied after the filter, whose
+        adaptive cutoff can release a lag in one faster step."""
+        step = q[:3] - self._q_out[:3]
+        length = float(np.linalg.norm(step))
+        reach = self.config.max_root_speed * max(dt, 0.0)
+        if length > reach:
+            q[:3] = self._q_out[:3] + step * (reach / length)
 
     def _lock_planted(self, energy: KinematicEnergy, planted: NDArray[np.bool_] | None, q_previous: FloatArray) -> None:
         """Lock a newly planted contact point where the previous frame had it; free lifted ones."""
