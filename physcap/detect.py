@@ -162,14 +162,16 @@ class SameSubject:
 class ConsistentSides:
     """Undoes the CNN's left/right swaps, which no body can make between two frames.
 
-    A monocular detector can take a person facing the camera for one facing away: it then
-    labels the left limbs right in the image, and its 3D puts the face behind the hips. On the
-    real sports2d clip (a backlit man doing jumping jacks 8 m away) MediaPipe did so for 5
-    frames in a row (68-72); Stage I turned the body 150 degrees and back within a quarter of
-    a second. Per frame, the 2D keypoints are compared with the last frame's as labelled and
-    with left and right exchanged, and so are the 3D ones (the sides exchanged and the depth
-    reflected about the hips: the 3D view of the same swap); a frame is swapped back when both
-    fit at least ``ratio`` times better exchanged. One view alone is not enough: in the 640x480
+    A monocular detector can exchange a person's left and right limbs: it labels the left
+    limbs right in the image, and its 3D likewise. On the real sports2d clip (a backlit man
+    doing jumping jacks 8 m away) MediaPipe did so for 5 frames in a row (68-72); Stage I
+    turned the body 150 degrees and back within a quarter of a second. Its 3D keeps the
+    geometry and exchanges the labels too: on the calibrated lab take's cam02 (frames 41-59
+    swapped against the truth) its 3D with the labels exchanged back lay 0.12-0.18 m (mean
+    per point) from the truth's, with the depth also reflected about the hips 0.29-0.35 m.
+    Per frame, the 2D keypoints are compared with the last frame's as labelled and with left
+    and right exchanged, and so are the 3D ones; a frame is swapped back when both fit at
+    least ``ratio`` times better exchanged. One view alone is not enough: in the 640x480
     version of sports2d, where the man is a third of the size, the 2D labels and the 3D
     disagreed for 15 frames, and following either alone swapped 0.5-1.6 s. The frames where
     the detector comes back are left as they are (sports2d frame 73: neither labelling fits
@@ -204,14 +206,13 @@ class ConsistentSides:
         # Paired keypoints only, each as sure as its least sure pair member in either frame.
         weight = np.minimum(np.minimum(keypoints.confidence, keypoints.confidence[mirror]), last.confidence)
         weight[mirror == np.arange(len(mirror))] = 0.0
-        centre = 0.0 if keypoints.root_relative else float(np.mean(keypoints.positions[:, 2]))
-        reflected = keypoints.positions[mirror] * (1.0, 1.0, -1.0) + (0.0, 0.0, 2.0 * centre)
+        exchanged = keypoints.positions[mirror]
 
         def centred(points: np.ndarray) -> np.ndarray:
             return points - points.mean(axis=0)
 
         views = (self._fits_better(weight, keypoints.image_xy[mirror], keypoints.image_xy, last.image_xy),
-                 self._fits_better(weight, centred(reflected), centred(keypoints.positions), centred(last.positions)))
+                 self._fits_better(weight, centred(exchanged), centred(keypoints.positions), centred(last.positions)))
         if not all(views):
             self._swapped_since = np.inf
             return keypoints
@@ -222,7 +223,7 @@ class ConsistentSides:
             self._consistent_since, self._swapped_since = t, np.inf
             return keypoints
         self.corrected += 1
-        self._last = replace(keypoints, image_xy=keypoints.image_xy[mirror], positions=reflected,
+        self._last = replace(keypoints, image_xy=keypoints.image_xy[mirror], positions=exchanged,
                              confidence=keypoints.confidence[mirror])
         return self._last
 

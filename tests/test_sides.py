@@ -24,10 +24,11 @@ def frames() -> list[Keypoints]:
 
 
 def swapped(keypoints: Keypoints) -> Keypoints:
-    """What a detector gives when it takes the person for one facing the other way."""
+    """What a detector gives when it exchanges the person's left and right limbs: the labels of
+    its 2D and of its 3D (as MediaPipe did on the calibrated lab take's cam02)."""
     mirror = mirror_indices(keypoints.convention)
     return replace(keypoints, image_xy=keypoints.image_xy[mirror], confidence=keypoints.confidence[mirror],
-                   positions=keypoints.positions[mirror] * (1.0, 1.0, -1.0))
+                   positions=keypoints.positions[mirror])
 
 
 def corrected(frames: list[Keypoints], sides: ConsistentSides) -> list[Keypoints]:
@@ -57,7 +58,7 @@ def test_a_short_swap_is_undone(frames: list[Keypoints]) -> None:
 def test_a_swap_seen_in_one_view_only_is_left_alone(frames: list[Keypoints]) -> None:
     # A detector whose 2D labels and 3D disagree gives no ground to prefer either.
     mirror = mirror_indices(frames[0].convention)
-    given = [replace(k, positions=k.positions[mirror] * (1.0, 1.0, -1.0)) if 200 <= i < 203 else k
+    given = [replace(k, positions=k.positions[mirror]) if 200 <= i < 203 else k
              for i, k in enumerate(frames)]
     sides = ConsistentSides()
     out = corrected(given, sides)
