@@ -34,9 +34,9 @@ smoothed velocity lags: a jump's apex overshot by 43 mm).
 
 A flagged contact point is held (|tangential velocity| <= sigma) from its second flagged
 frame on, only near its kinematic position (or, when the camera is known, near the line of
-sight through it: a shift in depth does not show in the image), and slides within that bound
-towards an anchor, the median of its recent kinematic positions since it was planted; points
-that only graze the floor are kept out of it but not held.
+sight through it, within an angle: a shift in depth does not show in the image, one across
+it does), and slides within that bound towards an anchor, the median of its recent kinematic
+positions since it was planted; points that only graze the floor are kept out of it but not held.
 
 Measured on the development machine (2 shared cores): the condensed solve costs about 55 us
 where a dense 43-variable piqp solve costs 115 us; a frame (4 steps) 1.1-1.8 ms.
@@ -116,24 +116,23 @@ class PhysicsConfig:
     # MPJPE (16_15); 0.12 m: 1.03 there, e_smooth median 0.61 -> 0.60; 0.10 m let the
     # runners' feet skate (16_35: skating 0.70 of the input's against 0.38 at 0.12 m).
     release_distance: float = 0.12  # m, horizontal
-    # Given the camera's position, a flagged point is also held farther from its kinematic
-    # position when the gap runs along the line of sight through Stage I's point: how a
-    # monocular Stage I errs, since its depth follows every error in the detection's 3D size,
-    # and a point shifted along its line of sight keeps its place in the image. Held: within
-    # ray_distance of that line in 3D (the margin takes Stage I's foot heights, 0.1 m off on a
-    # far subject) and within release_distance across it horizontally (sideways motion shows
-    # in the image, so there the camera changes nothing). On the real sports2d clip (a subject
-    # jumping on the spot 8 m away) the root swings +-0.5 m in depth at 1 Hz; held only within
-    # release_distance, a flagged foot was let go on 171 of its 281 planted frame pairs and
-    # followed the swing. Measured (final foot skating as a share of Stage I's on the recorded
-    # keypoints of sports2d / its 640x480 copy / pose2sim): without the camera 0.70 / 0.81 /
-    # 0.34; the previous rule (the horizontal line of sight, 5 release distances along it
-    # while Stage I's point moved at least 1 m/s, at most 1.5 m/s across) 0.42 / 0.55 / 0.24;
-    # this rule 0.34 / 0.41 / 0.24, the same at 0.16 and 0.25 m; at 0.12 m 0.34 / 0.45 / 0.27
-    # (pose2sim's camera looks down 17 degrees: its rays are steep). The physics bench barely
-    # moves (skating median 0.235 -> 0.229 of the input's, the other targets within 0.001):
-    # its input's depth jitter along the camera axis is 25 mm, well inside release_distance.
-    ray_distance: float = 0.2  # m
+    # Given the camera's position, a flagged point is held wherever it lies within
+    # sight_angle of the line of sight through Stage I's point (seen from the camera), however
+    # far along it: a monocular Stage I errs along its lines of sight (its depth follows every
+    # error in the detection's 3D size: on the real sports2d clip, 8 m away, the root swings
+    # +-0.5 m in depth at 1 Hz), and a point moved along its line of sight keeps its place in
+    # the image, while one moved across it leaves it. An angle, not a distance: Stage I's error
+    # grows with the distance (and its depth is corrected along the optical axis, which is
+    # across a foot's line of sight by the angle between them), while the image is the same
+    # whatever the distance. Measured with the calibration's intrinsics and floor on the
+    # calibrated lab take's four views (3.5-4.5 m away; Stage I's input-view e_2D against the
+    # final's), and final foot skating as a share of Stage I's on the recorded keypoints of
+    # sports2d / pose2sim: the previous rule (within release_distance horizontally, or within
+    # 0.2 m of the line of sight and release_distance across it) +3.4 / +6.6 / +4.2 / +2.6 px,
+    # skating 0.21 / 0.18; 0.05 m whatever the distance +2.3 / +7.3 / +2.9 / +2.5 px, skating
+    # 0.34 / 0.22; 0.015 rad +2.4 / +7.3 / +3.1 / +2.5 px, skating 0.19 / 0.22; 0.02 rad as
+    # the previous rule.
+    sight_angle: float = 0.015  # rad
     step: float = 0.01  # phi at 25 fps, s; at other rates n = round(1 / (fps * step)) steps of 1 / (fps * n)
     # Eq. 5's feed-forward qddot_kin is the change of an exponentially smoothed input velocity
     # (each frame weighs velocity_smoothing; the same velocity predicts frames Stage I dropped).
@@ -332,7 +331,7 @@ class PhysicsOptimiser:
     and the correction accumulators) and uses the character's Pinocchio model and data
     directly; give each thread its own character and optimiser. ``camera_position`` (3,) is
     the camera's centre in the world, when known: along its lines of sight Stage I is least
-    sure (``PhysicsConfig.ray_distance``).
+    sure (``PhysicsConfig.sight_angle``).
     """
 
     def __init__(self, character: Character, fps: float, config: PhysicsConfig | None = None,
@@ -451,10 +450,10 @@ class PhysicsOptimiser:
         return held
 
     def _within_release(self, simulated: FloatArray, kinematic: FloatArray) -> NDArray[np.bool_]:
-        """Whether each simulated point (4, 3) is close enough to its kinematic one (4, 3) to hold it."""
+        """Whether each simulated point (4, 3) is close enough to its kinematic one (4, 3) to hold it:
+        horizontally, or with the camera known, across the kinematic point's line of sight."""
         cfg = self.config
-        gap = simulated[:, :2] - kinematic[:, :2]
-        near = np.linalg.norm(gap, axis=1) < cfg.release_distance
+        near = np.linalg.norm(simulated[:, :2] - kinematic[:, :2], axis=1) < cfg.release_distance
         # Stage I's first frames converge (its depth starts unsure): anchors laid from them are
         # not trusted along the line of sight until the anchor window has filled. Measured: a
         # jump of the bench whose input's feet start 0.13 m off (16_01) was held where it
@@ -462,11 +461,9 @@ class PhysicsOptimiser:
         if self._camera is None or self.report.frames <= cfg.anchor_frames:
             return near
         sight = kinematic - self._camera
-        sight /= np.linalg.norm(sight, axis=1, keepdims=True)
-        off_sight = np.linalg.norm(np.cross(simulated - self._camera, sight), axis=1)
-        horizontal = sight[:, :2] / np.maximum(np.linalg.norm(sight[:, :2], axis=1, keepdims=True), 1e-9)
-        across = np.abs(gap[:, 0] * horizontal[:, 1] - gap[:, 1] * horizontal[:, 0])
-        return near | ((off_sight < cfg.ray_distance) & (across < cfg.release_distance))
+        distance = np.linalg.norm(sight, axis=1)
+        sight /= distance[:, None]
+        return np.linalg.norm(np.cross(simulated - self._camera, sight), axis=1) < cfg.sight_angle * distance
 
     def _fall_back(self, q_kin: FloatArray, qdot_kin: FloatArray, reason: str, t: float) -> tuple:
         """Use the kinematic pose for this frame: log the first time per reason, count it."""

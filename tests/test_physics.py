@@ -53,8 +53,8 @@ def test_bad_settings_are_refused(character: Character) -> None:
         PhysicsConfig(joint_kp=-1.0)
     with pytest.raises(ConfigError, match="step"):
         PhysicsConfig(step=0.0)
-    with pytest.raises(ConfigError, match="ray_distance"):
-        PhysicsConfig(ray_distance=-0.1)
+    with pytest.raises(ConfigError, match="sight_angle"):
+        PhysicsConfig(sight_angle=-0.1)
     with pytest.raises(ConfigError, match="frame rate"):
         PhysicsOptimiser(character, 0.0)
 
@@ -253,7 +253,12 @@ def test_flagged_feet_are_held_while_the_input_swings_along_the_line_of_sight(ch
                            for camera in (along, None, across))
     assert all(o.status == "ok" for o in held)
     assert foot_speeds(character, held)[10:].mean() < 0.5 * foot_speeds(character, unknown)[10:].mean()
-    np.testing.assert_allclose(foot_speeds(character, seen), foot_speeds(character, unknown), atol=1e-9)
+    # Side on, a flagged foot is let go once it is sight_angle off the input's line of sight
+    # (9 cm at 6 m), as it is without a camera once release_distance (0.12 m) away: it follows.
+    followed = foot_speeds(character, seen)[10:].mean()
+    assert followed == pytest.approx(foot_speeds(character, unknown)[10:].mean(), rel=0.15)
+    swing_speed = np.linalg.norm(np.diff([character.contact_points(q)[:, :2] for q in swing], axis=0), axis=-1) * 25.0
+    assert followed > 0.8 * swing_speed[10:].mean()
 
 
 def test_a_depth_step_of_the_input_is_held_only_where_the_image_cannot_show_it(character: Character) -> None:
