@@ -11,9 +11,11 @@ character's points), refined here for what that function cannot see from a detec
 - the foot, from the ankle-heel-toe triangle (heel and toe lie at the same height below the
   ankle in the character's rest pose).
 
-Then every length is scaled so the standing height is the subject's (``height``; the
-default is ``physcap.body.DEFAULT_HEIGHT``, 1.75 m); ``height=None`` keeps the detector's own
-metric scale (right for mocap, not for a monocular CNN, whose scale is a guess).
+Then, when the subject's height is given, every length is scaled so the standing height is
+it; without it (``height=None``, the default) the detector's own metric scale is kept:
+MediaPipe's 3D gives a person's size to a few per cent (on the calibrated lab take, 1.55-1.62 m
+over the four views for a subject of about 1.70 m, against the 1.75 m default height used
+before, whose trunk was 11 % too long and hips 16 % too wide), and mocap's is exact.
 
 MediaPipe's hip and shoulder landmarks lie on the body surface, not at the joint centres:
 they are used as the character's hip and shoulder points without offsets, so the measured hip
@@ -29,11 +31,10 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from .body import DEFAULT_HEIGHT, DEFAULT_MASS, BodyDimensions
+from .body import DEFAULT_MASS, BodyDimensions
 from .camera import (
     FloorEstimate,
     Intrinsics,
-    estimate_floor,
     floor_under_lowest_foot,
     floor_with_normal,
     invert_transform,
@@ -45,17 +46,32 @@ from .conventions import keypoint_set
 from .errors import ConfigError
 from .kinematic_fit import FitConfig, KinematicFitter
 from .records import Keypoints
+from .scene import SceneVertical
 
 FloatArray = NDArray[np.float64]
 
 FLOOR_MODES = ("estimate", "unknown")
 RESTING_HEIGHTS_PER_S = 0.25  # a foot keypoint slower than this in the image counts as resting
-# A plane through the resting feet is kept only within this angle of the body's vertical.
-# Feet resting in one spot (a balance, a stance) pin the plane's tilt badly: on the real
-# pose2sim clip (camera about 2 m up, looking down) it came out rolled 27 degrees with the
-# camera 0.40 m above it, and every Stage I foot 1-20 cm under it.
-MAX_FLOOR_BODY_ANGLE_DEG = 10.0
-MAX_CAMERA_PITCH_DEG = 60.0  # a body's vertical further from the image's is not taken for the camera's pitch
+MIN_BALANCE_FRAMES = 5  # frames with a resting foot the balance needs
+# Resting contact points this far (m) above the frame's lowest do not carry the body (a foot
+# held still in the air); a flat foot's heel and forefoot lie within it of each other.
+SUPPORT_BAND = 0.05
+BALANCE_ITERATIONS = 3
+# Where a flat foot's centre of pressure lies ahead of its heel and forefoot contact points'
+# midpoint, as a share of the subject's height: the character's centre of mass stood 5-6 cm
+# ahead of it on CMU's standing and walking clips (subjects 02, 05, 14, 49, 135; error-free
+# input), about 0.03 of their height (docs/floor-card.md).
+PRESSURE_AHEAD = 0.03
+# The scene's vertical edges are taken for the world's vertical only this close to the body's
+# balance: the balance is good to a few degrees, so a larger gap means the edges were something
+# else (a slanted roof, a tiled floor's lines).
+MAX_SCENE_BODY_ANGLE_DEG = 15.0
+# How far off each up direction typically is (degrees), reported with the floor: the scene's
+# vertical edges, measured on the four calibrated lab views (0.2-1.0 deg); the balance, the
+# median error on CMU mocap seen by random cameras through MediaPipe-like input
+# (``physcap eval floor``: 8.9 deg; 2-4 deg on the lab views, a one-leg balance).
+SCENE_UNCERTAINTY_DEG = 1.0
+BALANCE_UNCERTAINTY_DEG = 10.0
 
 
 def point_tracks(keypoints: Sequence[Keypoints], min_confidence: float = 0.5) -> dict[str, FloatArray]:
@@ -81,7 +97,7 @@ def _median_distance(tracks: dict[str, FloatArray], a: str, b: str) -> float | N
     return float(np.median(d)) if d.size else None
 
 
-def body_from_keypoints(keypoints: Sequence[Keypoints], height: float | None = DEFAULT_HEIGHT,
+def body_from_keypoints(keypoints: Sequence[Keypoints], height: float | None = None,
                         min_confidence: float = 0.5) -> BodyDimensions:
     """Segment lengths measured on the given frames' 3D keypoints, scaled to ``height`` (m)."""
     tracks = point_tracks(keypoints, min_confidence)
@@ -148,76 +164,158 @@ class Calibration:
 
 
 def calibrate(keypoints: Sequence[Keypoints], intrinsics: Intrinsics, fps: float,
-              height: float | None = DEFAULT_HEIGHT, floor: str | FloatArray = "estimate",
-              config: FitConfig | None = None, mass: float = DEFAULT_MASS) -> Calibration:
-    """Skeleton and floor from the first frames' keypoints (a few seconds is plenty).
+              height: float | None = None, floor: str | FloatArray = "estimate",
+              config: FitConfig | None = None, mass: float = DEFAULT_MASS,
+              scene: SceneVertical | None = None) -> Calibration:
+    """Skeleton and floor from the first frames' keypoints (a second or two is plenty).
 
-    ``floor``: "estimate" (from resting feet, falling back to "unknown" when they do not
-    support a plane), "unknown" (level camera, floor under the lowest foot), or a given
-    ``T_world_camera`` (4, 4).
+    ``height``: the subject's standing height (m); None takes the body's size from the
+    detector's metric 3D. ``floor``: "estimate" (``estimate_scene_floor``), "unknown" (level
+    camera, floor under the lowest foot), or a given ``T_world_camera`` (4, 4). ``scene``: the
+    up direction the scene's vertical edges show (``physcap.scene``), when there is an image.
     """
     character = Character(body_from_keypoints(keypoints, height), mass)
     if not isinstance(floor, str):
         T = world_from_transform(floor)
         # The floor (world z = 0) in camera coordinates: R_wc[2] . x + t_wc[2] = 0.
-        return Calibration(character, intrinsics, FloorEstimate(T[2, :3].copy(), float(T[2, 3]), 1.0, 0.0, 0, "given", T))
+        return Calibration(character, intrinsics,
+                           FloorEstimate(T[2, :3].copy(), float(T[2, 3]), 1.0, 0.0, 0, "given", T, "given", 0.0))
     if floor not in FLOOR_MODES:
         raise ConfigError(f"floor must be one of {', '.join(FLOOR_MODES)} or a 4x4 transform, got {floor!r}")
-    return Calibration(character, intrinsics, estimate_scene_floor(character, intrinsics, keypoints, fps, floor, config))
+    return Calibration(character, intrinsics,
+                       estimate_scene_floor(character, intrinsics, keypoints, fps, floor, config, scene))
 
 
-def estimate_scene_floor(character: Character, intrinsics: Intrinsics, keypoints: Sequence[Keypoints],
-                         fps: float, mode: str = "estimate", config: FitConfig | None = None) -> FloorEstimate:
-    """Fit the frames in a provisional level-camera world, then put a floor under the feet.
+@dataclass(frozen=True, slots=True)
+class _Observed:
+    """What the calibration frames show, in camera coordinates: the contact points (F, 4, 3,
+    ``CONTACT_NAMES``), which of them rest (F, 4), the centre of mass (F, 3), over the frames
+    with the subject, and the subject's height (m)."""
 
-    A foot contact counts as resting where its 2D keypoint is still in the image (the fitted
-    depth is far noisier than the 2D); the fitted contact points of resting feet go to the
-    robust plane fit. That plane is kept when it agrees with the body's vertical (the ankles'
-    midpoint to the shoulders', median over the frames); otherwise the floor is laid square to
-    that vertical, with the camera's roll taken as zero (a body leans sideways far more often
-    than a camera is rolled), under the feet (``floor_with_normal``).
-    """
+    feet: FloatArray
+    resting: NDArray[np.bool_]
+    com: FloatArray
+    height: float
+
+
+def _observe(character: Character, intrinsics: Intrinsics, keypoints: Sequence[Keypoints], fps: float,
+             config: FitConfig | None) -> _Observed:
+    """Fit the frames in a provisional level-camera world and keep what the floor needs (the
+    root as the image gives it: no speed limit on its cold start's settling)."""
     provisional = level_camera_world()
-    fitter = KinematicFitter(character, intrinsics, provisional, fps, config)
+    fitter = KinematicFitter(character, intrinsics, provisional, fps,
+                             replace(config or FitConfig(), max_root_speed=np.inf))
     T_camera_world = invert_transform(provisional)
-    feet, axes, resting_rows = [], [], []
+    feet, com, resting_rows = [], [], []
     resting = _resting_contacts(keypoints, fps, config.min_confidence if config else FitConfig().min_confidence)
     for k, still in zip(keypoints, resting):
         pose = fitter.process(k)
         if pose.valid:
             feet.append(character.contact_points(pose.q))
-            axes.append(_body_axis(character, pose.q))
+            com.append(character.center_of_mass(pose.q))
             resting_rows.append(still)
     if not feet:
         raise ConfigError("floor: no frame with a person to put a floor under")
-    feet_cam = np.array(feet) @ T_camera_world[:3, :3].T + T_camera_world[:3, 3]  # (F, 4, 3)
+    R, t = T_camera_world[:3, :3], T_camera_world[:3, 3]
+    return _Observed(np.array(feet) @ R.T + t, np.array(resting_rows), np.array(com) @ R.T + t,
+                     character.dims.height)
+
+
+def _pressure_direction(observed: _Observed, supporting: NDArray[np.bool_]) -> FloatArray:
+    """The mean direction (camera frame) from the ``supporting`` points' (F, 4) centre of
+    pressure to the centre of mass, over the frames where some point supports."""
+    rows = supporting.any(axis=1)
+    feet, com, supporting = observed.feet[rows], observed.com[rows], supporting[rows]
+    pressure = feet.copy()
+    ahead = PRESSURE_AHEAD * observed.height
+    for heel, forefoot in ((0, 1), (2, 3)):  # CONTACT_NAMES: l_heel, l_forefoot, r_heel, r_forefoot
+        flat = supporting[:, heel] & supporting[:, forefoot]
+        along = feet[:, forefoot] - feet[:, heel]
+        along /= np.maximum(np.linalg.norm(along, axis=1, keepdims=True), 1e-9)
+        pressure[flat, heel] += ahead * along[flat]
+        pressure[flat, forefoot] += ahead * along[flat]
+    weights = supporting[..., None]
+    towards = com - (pressure * weights).sum(axis=1) / weights.sum(axis=1)
+    up = np.mean(towards / np.linalg.norm(towards, axis=1, keepdims=True), axis=0)
+    return up / np.linalg.norm(up)
+
+
+def _lowest(observed: _Observed, up: FloatArray) -> NDArray[np.bool_]:
+    """(F, 4) resting points within ``SUPPORT_BAND`` of their frame's lowest along ``up``."""
+    heights = np.where(observed.resting, observed.feet @ up, np.inf)
+    return observed.resting & (heights <= heights.min(axis=1, keepdims=True) + SUPPORT_BAND)
+
+
+def balance_up(observed: _Observed) -> FloatArray | None:
+    """The up direction a balanced body shows (camera frame), or None without enough resting frames.
+
+    A standing or walking person keeps the centre of mass above the feet that carry it, on
+    average over a second or so, however the trunk leans: per frame, the direction from the
+    supporting contact points' centre of pressure to the centre of mass; their mean over the
+    frames. A camera's roll and a body's sideways lean look alike in any one frame; the balance
+    tells them apart. A flat foot's centre of pressure lies ``PRESSURE_AHEAD`` ahead of its heel
+    and forefoot points' midpoint.
+
+    A foot held still in the air rests in the image too, so which resting points support is
+    decided first: both feet, the left or the right, whichever leaves its supporting points
+    the lowest (within ``SUPPORT_BAND``) along the up direction it gives on the most frames;
+    then the support is the resting points within the band of each frame's lowest along the
+    current estimate, refined a few times.
+    """
+    if np.count_nonzero(observed.resting.any(axis=1)) < MIN_BALANCE_FRAMES:
+        return None
+    left, right = np.array([True, True, False, False]), np.array([False, False, True, True])
+    best, best_score = None, -1.0
+    for foot in (left | right, left, right):  # ties go to both feet
+        supporting = observed.resting & foot
+        if np.count_nonzero(supporting.any(axis=1)) < MIN_BALANCE_FRAMES:
+            continue
+        up = _pressure_direction(observed, supporting)
+        lowest = _lowest(observed, up)
+        rows = supporting.any(axis=1)
+        score = float(np.mean(np.all(lowest[rows] >= supporting[rows], axis=1)))
+        if score > best_score + 1e-9:
+            best, best_score = up, score
+    up = best
+    for _ in range(BALANCE_ITERATIONS):
+        up = _pressure_direction(observed, _lowest(observed, up))
+    return up
+
+
+def _angle_deg(a: FloatArray, b: FloatArray) -> float:
+    return float(np.degrees(np.arccos(np.clip(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)), -1.0, 1.0))))
+
+
+def estimate_scene_floor(character: Character, intrinsics: Intrinsics, keypoints: Sequence[Keypoints],
+                         fps: float, mode: str = "estimate", config: FitConfig | None = None,
+                         scene: SceneVertical | None = None) -> FloorEstimate:
+    """The floor under the resting feet, square to the best up direction the footage gives.
+
+    The frames are fitted in a provisional level-camera world. A foot contact counts as
+    resting where its 2D keypoint is still in the image (the fitted depth is far noisier than
+    the 2D). The up direction, in order of trust: the scene's vertical edges, when they agree
+    with the body's balance within ``MAX_SCENE_BODY_ANGLE_DEG`` (a wall does not lean; a
+    far-off agreement means the edges were not vertical); else the balance (``balance_up``),
+    a guess good to a few degrees; else, with no resting feet, a level camera. The floor lies
+    under the resting feet (``floor_with_normal``: a low percentile of each frame's lowest point).
+    """
+    observed = _observe(character, intrinsics, keypoints, fps, config)
     if mode != "estimate":
-        return floor_under_lowest_foot(feet_cam.reshape(-1, 3))
-    rows = np.array(resting_rows)
-    axes_cam = np.array(axes) @ T_camera_world[:3, :3].T
-    up = np.median(axes_cam / np.linalg.norm(axes_cam, axis=1, keepdims=True), axis=0)
-    up /= np.linalg.norm(up)
-    try:
-        plane = estimate_floor(feet_cam[rows])
-        off = float(np.degrees(np.arccos(np.clip(plane.normal @ up, -1.0, 1.0))))
-        if off <= MAX_FLOOR_BODY_ANGLE_DEG:
-            return plane
-        reason = f"the resting feet's plane lies {off:.0f} deg off the body's vertical"
-    except ConfigError as exc:  # too few or degenerate resting points
-        reason = str(exc)
-    upright = np.array([0.0, up[1], up[2]])  # no camera roll
-    pitch = float(np.degrees(np.arctan2(-upright[2], -upright[1])))
-    if abs(pitch) > MAX_CAMERA_PITCH_DEG:
-        guess = floor_under_lowest_foot(feet_cam.reshape(-1, 3))
-        return replace(guess, method=f"{guess.method} ({reason}; the body's vertical is {pitch:.0f} deg off the image's)")
-    standing = feet_cam[rows.any(axis=1)] if np.count_nonzero(rows.any(axis=1)) >= 5 else feet_cam
-    return floor_with_normal(upright, standing, f"square to the body's vertical, under the resting feet ({reason})")
-
-
-def _body_axis(character: Character, q: FloatArray) -> FloatArray:
-    """The body's vertical in a pose (world frame): the ankles' midpoint to the shoulders'."""
-    points = dict(zip(character.point_names, character.point_positions(q)))
-    return 0.5 * (points["l_shoulder"] + points["r_shoulder"] - points["l_ankle"] - points["r_ankle"])
+        return floor_under_lowest_foot(observed.feet.reshape(-1, 3))
+    body = balance_up(observed)
+    rows = observed.resting.any(axis=1)
+    standing = observed.feet[rows] if np.count_nonzero(rows) >= MIN_BALANCE_FRAMES else observed.feet
+    if scene is not None and (body is None or _angle_deg(scene.up, body) <= MAX_SCENE_BODY_ANGLE_DEG):
+        agreement = "" if body is None else f", {_angle_deg(scene.up, body):.0f} deg from the body's balance"
+        return floor_with_normal(scene.up, standing, f"square to {scene.describe()}{agreement}, under the resting "
+                                 "feet", "scene", SCENE_UNCERTAINTY_DEG)
+    rejected = "" if scene is None else (f"; the scene's edges, {_angle_deg(scene.up, body):.0f} deg from it, "
+                                         "were not taken for vertical")
+    if body is None:
+        guess = floor_under_lowest_foot(observed.feet.reshape(-1, 3))
+        return replace(guess, method=f"{guess.method} (no resting feet to balance on{rejected})")
+    return floor_with_normal(body, standing, f"square to the body's balance over {np.count_nonzero(rows)} frames, "
+                             f"under the resting feet{rejected}", "balance", BALANCE_UNCERTAINTY_DEG)
 
 
 def _resting_contacts(keypoints: Sequence[Keypoints], fps: float, min_confidence: float) -> NDArray[np.bool_]:

@@ -6,8 +6,8 @@ world coordinates. How the floor is known, in order of preference:
 
 - given by the user: a plane ``n . x + d = 0`` in camera coordinates (``world_from_floor``)
   or a whole 4x4 transform (``world_from_transform``);
-- estimated from the feet in frames where they rest (``estimate_floor``: RANSAC, then least
-  squares on the inliers; the result says how many points agreed and how well);
+- estimated (``physcap.calibration.estimate_scene_floor``): its tilt from the scene's
+  vertical edges or the body's balance, laid under the resting feet (``floor_with_normal``);
 - unknown (``floor_under_lowest_foot``): the camera is assumed level (its x axis
   horizontal, its y axis pointing down) and the floor flat, under the lowest foot.
 
@@ -29,13 +29,14 @@ FloatArray = NDArray[np.float64]
 # Default focal length: the longer image side in pixels, i.e. a 53.1 degree field of view
 # across it, typical of phone and webcam video.
 DEFAULT_FOCAL_PER_LONG_SIDE = 1.0
-# Sanity limits on an estimated floor (monocular depth is noisy along the camera rays, and a
-# plane through those rays fits noisy points too): tilt from a level camera's floor, camera
-# height above it, and the inliers' spread across their narrower in-plane direction.
-MAX_FLOOR_TILT_DEG = 30.0
-MIN_CAMERA_HEIGHT = 0.1
-MIN_FLOOR_SPREAD = 0.03
 _UP_LEVEL_CAMERA = np.array([0.0, -1.0, 0.0])
+# Where the floor lies among the frames' lowest contact points (percentile): Stage I's resting
+# feet jitter about it, and a floor through their median leaves half of them under it, which
+# Stage III then lifts, body and image with it. Measured on the calibrated lab take's four
+# views (the scene's tilt): camera height error at the median -0.04 / -0.12 / -0.04 / -0.09 m,
+# input-view e_2D Stage I -> final +7.1 / +11.8 / +2.1 / +0.4 px; at the 10th percentile
+# +0.05 / -0.06 / +0.03 / -0.05 m, +2.3 / +6.3 / +3.7 / +1.8 px (docs/floor-card.md).
+FLOOR_PERCENTILE = 10.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,10 +144,21 @@ def invert_transform(T: FloatArray) -> FloatArray:
     return inverse
 
 
+# Where a floor's tilt came from: given by the user, the scene's vertical edges, the body's
+# balance, or assumed (a level camera). The last two are guesses.
+FLOOR_SOURCES = ("given", "scene", "balance", "assumed")
+GUESSED_SOURCES = ("balance", "assumed")
+
+
 @dataclass(frozen=True, slots=True)
 class FloorEstimate:
-    """A floor found from foot points: the plane ``normal . x + offset = 0`` (camera frame),
-    the share of points that agreed with it, their RMS distance (m) and ``T_world_camera``."""
+    """A floor: the plane ``normal . x + offset = 0`` (camera frame), the share of foot points
+    that agreed with it, their RMS distance (m), ``T_world_camera``, where its tilt came from
+    (``FLOOR_SOURCES``) and how far off that tilt typically is (degrees; None: unknown)."""
+
+    def __post_init__(self) -> None:
+        if self.source not in FLOOR_SOURCES:
+            raise ConfigError(f"floor source must be one of {', '.join(FLOOR_SOURCES)}, got {self.source!r}")
 
     normal: FloatArray
     offset: float
@@ -155,73 +167,31 @@ class FloorEstimate:
     n_points: int
     method: str
     T_world_camera: FloatArray
+    source: str
+    uncertainty_deg: float | None = None
+
+    @property
+    def guessed(self) -> bool:
+        """Whether the tilt is a guess (from the body, or assumed) rather than measured."""
+        return self.source in GUESSED_SOURCES
 
     def describe(self) -> str:
         """One line for the user: what was found and how confident."""
         tilt = np.degrees(np.arccos(np.clip(self.normal @ _UP_LEVEL_CAMERA, -1.0, 1.0)))
         side = "above" if self.offset >= 0.0 else "below"
-        return (f"floor ({self.method}): camera {abs(self.offset):.2f} m {side} it, tilted {tilt:.1f} deg from level; "
-                f"{self.inlier_fraction:.0%} of {self.n_points} foot points within tolerance, rms {1000 * self.rms:.0f} mm")
+        sure = "unknown" if self.uncertainty_deg is None else f"about {self.uncertainty_deg:g} deg"
+        guess = "a guess, " if self.guessed else ""
+        return (f"floor ({guess}{self.method}): camera {abs(self.offset):.2f} m {side} it, tilted {tilt:.1f} deg "
+                f"from level (tilt error {sure}); {self.inlier_fraction:.0%} of {self.n_points} foot points within "
+                f"tolerance, rms {1000 * self.rms:.0f} mm")
 
 
-def estimate_floor(
-    foot_points: FloatArray,
-    inlier_distance: float = 0.03,
-    iterations: int = 200,
-    seed: int = 0,
-) -> FloorEstimate:
-    """Robust plane through resting foot points (N, 3), camera frame: RANSAC then least squares.
-
-    Raises ``ConfigError`` when the points cannot support a plane: too few, spread along a
-    line (narrower than ``MIN_FLOOR_SPREAD``), tilted more than ``MAX_FLOOR_TILT_DEG`` from a
-    level camera's floor, or passing within ``MIN_CAMERA_HEIGHT`` of the camera.
-    """
-    points = np.asarray(foot_points, dtype=np.float64).reshape(-1, 3)
-    points = points[np.all(np.isfinite(points), axis=1)]
-    if len(points) < 6:
-        raise ConfigError(f"floor estimation needs at least 6 resting foot points, got {len(points)}")
-    rng = np.random.default_rng(seed)
-    samples = np.array([rng.choice(len(points), 3, replace=False) for _ in range(iterations)])
-    a, b, c = points[samples[:, 0]], points[samples[:, 1]], points[samples[:, 2]]
-    normals = np.cross(b - a, c - a)
-    lengths = np.linalg.norm(normals, axis=1)
-    ok = lengths > 1e-6
-    normals = normals[ok] / lengths[ok, None]
-    normals *= np.where(normals @ _UP_LEVEL_CAMERA < 0.0, -1.0, 1.0)[:, None]
-    anchors = a[ok]
-    offsets = -np.einsum("ij,ij->i", normals, anchors)
-    plausible = (normals @ _UP_LEVEL_CAMERA > np.cos(np.radians(MAX_FLOOR_TILT_DEG))) & (offsets > MIN_CAMERA_HEIGHT)
-    if not np.any(plausible):
-        raise ConfigError("floor estimation: the foot points do not span a plausible floor plane")
-    normals, offsets = normals[plausible], offsets[plausible]
-    counts = (np.abs(points @ normals.T + offsets) < inlier_distance).sum(axis=0)
-    best = int(np.argmax(counts))
-    inliers = np.abs(points @ normals[best] + offsets[best]) < inlier_distance
-    normal, offset = _fit_plane(points[inliers])
-    if normal @ _UP_LEVEL_CAMERA < 0.0:
-        normal, offset = -normal, -offset
-    if normal @ _UP_LEVEL_CAMERA < np.cos(np.radians(MAX_FLOOR_TILT_DEG)) or offset < MIN_CAMERA_HEIGHT:
-        raise ConfigError("floor estimation: the fitted plane is implausible (too tilted, or through the camera)")
-    distances = points @ normal + offset
-    inliers = np.abs(distances) < inlier_distance
-    return FloorEstimate(normal, offset, float(inliers.mean()), float(np.sqrt(np.mean(distances[inliers] ** 2))),
-                         len(points), "estimated from resting feet", world_from_floor(normal, offset))
-
-
-def _fit_plane(points: FloatArray) -> tuple[FloatArray, float]:
-    """Least-squares plane (unit normal, offset) through points (N >= 3, 3)."""
-    centre = points.mean(axis=0)
-    _, singular, vt = np.linalg.svd(points - centre, full_matrices=False)
-    if len(points) < 3 or singular[1] / np.sqrt(len(points)) < MIN_FLOOR_SPREAD:
-        raise ConfigError("floor estimation: the resting foot points lie along a line, not over an area")
-    normal = vt[2]
-    return normal, float(-normal @ centre)
-
-
-def floor_with_normal(up: FloatArray, feet: FloatArray, method: str, tolerance: float = 0.03) -> FloorEstimate:
+def floor_with_normal(up: FloatArray, feet: FloatArray, method: str, source: str,
+                      uncertainty_deg: float | None = None, tolerance: float = 0.03) -> FloorEstimate:
     """The floor with the up direction ``up`` (camera frame) under feet (F, C, 3, camera frame):
-    at the median over frames of each frame's lowest contact point, so neither a bad detection
-    nor a frame in the air moves it. Its fit counts frames whose lowest point is within ``tolerance``."""
+    at ``FLOOR_PERCENTILE`` over frames of each frame's lowest contact point, so neither a bad
+    detection nor a frame in the air moves it. Its fit counts frames whose lowest point is
+    within ``tolerance``."""
     n = np.asarray(up, dtype=np.float64)
     n = n / np.linalg.norm(n)
     feet = np.asarray(feet, dtype=np.float64)
@@ -229,11 +199,11 @@ def floor_with_normal(up: FloatArray, feet: FloatArray, method: str, tolerance: 
     lowest = lowest[np.isfinite(lowest)]
     if lowest.size == 0:
         raise ConfigError("floor: no foot points to put the floor under")
-    offset = -float(np.median(lowest))
+    offset = -float(np.percentile(lowest, FLOOR_PERCENTILE))
     distances = lowest + offset
     near = np.abs(distances) < tolerance
     return FloorEstimate(n, offset, float(near.mean()), float(np.sqrt(np.mean(distances[near] ** 2))) if near.any() else 0.0,
-                         int(lowest.size), method, world_from_floor(n, offset))
+                         int(lowest.size), method, world_from_floor(n, offset), source, uncertainty_deg)
 
 
 def floor_under_lowest_foot(foot_points: FloatArray, percentile: float = 2.0) -> FloorEstimate:
@@ -249,7 +219,7 @@ def floor_under_lowest_foot(foot_points: FloatArray, percentile: float = 2.0) ->
     offset = -float(np.percentile(heights, percentile))
     return FloorEstimate(_UP_LEVEL_CAMERA.copy(), offset, 1.0, 0.0, len(points),
                          "assumed: level camera, flat floor under the lowest foot",
-                         world_from_floor(_UP_LEVEL_CAMERA, offset))
+                         world_from_floor(_UP_LEVEL_CAMERA, offset), "assumed")
 
 
 def level_camera_world(camera_height: float = 1.5) -> FloatArray:

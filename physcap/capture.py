@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 import exporters
 
 from . import keypoint_file
-from .body import DEFAULT_HEIGHT, DEFAULT_MASS
+from .body import DEFAULT_MASS
 from .calibration import Calibration, calibrate
 from .camera import Intrinsics, invert_transform
 from .contacts import ContactDetector
@@ -36,6 +36,7 @@ from .physics import PhysicsOptimiser, PhysicsReport
 from .preview import PreviewWriter, SkeletonPainter, plot_contacts_and_forces
 from .geometry import matrix_to_quat
 from .records import CONTACT_NAMES, N_Q, Clip, ContactState, Frame, Keypoints, KinematicPose, PhysicsPose
+from .scene import SceneVertical, scene_geometry
 from .sources import open_source
 from .support import SupportHeight
 from .timing import StageStats, Timed, in_background
@@ -44,6 +45,8 @@ FloatArray = NDArray[np.float64]
 log = logging.getLogger(__name__)
 
 KEYPOINT_SUFFIX = ".npz"
+# The calibration needs at least this many frames with the subject, whatever the frame rate.
+MIN_CALIBRATION_FRAMES = 10
 TRUNCATED_SHARE = 0.98  # fewer decoded frames than this share of the container's count: truncated
 
 
@@ -54,7 +57,7 @@ class CaptureOptions:
     exports: tuple[Path, ...] = ()
     stream: str | None = None  # "HOST:PORT"
     stream_format: str = "own"
-    height: float = DEFAULT_HEIGHT
+    height: float | None = None  # m; None: the body's size from the detector's metric 3D
     mass: float = DEFAULT_MASS
     fov_deg: float | None = None
     intrinsics: Path | None = None  # JSON: {"fx", "fy", "cx", "cy"} (image size from the input)
@@ -63,7 +66,7 @@ class CaptureOptions:
     plots: Path | None = None
     report: Path | None = None
     live: bool = False  # pace a file at its frame rate and drop late frames, like a camera
-    calibration_frames: int = 30
+    calibration_seconds: float = 1.0  # of frames with the subject, for the skeleton and the floor
     rig: Path | None = None  # retarget every frame onto this rig (BVH, USD, glTF or a rig description)
     rig_map: str | None = None  # a preset name or a map file; None: suggested from the rig's joint names
 
@@ -228,20 +231,40 @@ def check_outputs(options: CaptureOptions) -> None:
         raise ConfigError("nothing to do: give --export, --stream, --preview, --plots or --report")
 
 
-def _load_intrinsics(options: CaptureOptions, size: tuple[int, int], recorded: Intrinsics | None) -> tuple[Intrinsics, str]:
+def _load_intrinsics(options: CaptureOptions, size: tuple[int, int], recorded: Intrinsics | None
+                     ) -> tuple[Intrinsics, str, bool]:
+    """The intrinsics to use, where they came from, and whether they are the default guess."""
     width, height = size
     if options.intrinsics is not None:
         try:
             values = json.loads(options.intrinsics.read_text())
             return Intrinsics(float(values["fx"]), float(values["fy"]), float(values["cx"]), float(values["cy"]),
-                              width, height), f"given ({options.intrinsics})"
+                              width, height), f"given ({options.intrinsics})", False
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise ConfigError(f"{options.intrinsics}: expected JSON with fx, fy, cx, cy ({exc})") from exc
     if options.fov_deg is not None:
-        return Intrinsics.from_fov(width, height, options.fov_deg), f"from a {options.fov_deg:g} degree field of view"
+        return (Intrinsics.from_fov(width, height, options.fov_deg), f"from a {options.fov_deg:g} degree field of view",
+                False)
     if recorded is not None:
-        return recorded, "recorded with the keypoints"
-    return Intrinsics.default(width, height), "default (focal length = the longer image side)"
+        return recorded, "recorded with the keypoints", False
+    return Intrinsics.default(width, height), "default (focal length = the longer image side)", True
+
+
+def _scene(warmup: list[_Item], intrinsics: Intrinsics, guessed: bool, camera_source: str
+           ) -> tuple[SceneVertical | None, Intrinsics, str, bool]:
+    """The scene's vertical edges in the first image with the subject (none for recorded
+    keypoints) and, when the intrinsics are the default guess, the focal length they give.
+    Returns the vertical, the intrinsics to use, their source and whether they are a guess."""
+    item = next((item for item in warmup if item[0] is not None and has_person(item[1])), None)
+    if item is None:
+        return None, intrinsics, camera_source, guessed
+    frame, keypoints = item[0], item[1]
+    vertical, focal = scene_geometry(frame.image, intrinsics, [keypoints.image_xy[keypoints.confidence > 0.0]],
+                                     find_focal=guessed)
+    if focal is None:
+        return vertical, intrinsics, camera_source, guessed
+    found = replace(intrinsics, fx=focal.focal, fy=focal.focal)
+    return vertical, found, f"estimated from {focal.segments} horizontal edges of the scene", False
 
 
 def _floor_spec(floor: str | Path) -> str | FloatArray:
@@ -354,11 +377,13 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
     started = time.perf_counter()
     try:
         items = iter(inputs)
-        warmup = _first_frames(items, options.calibration_frames)
+        warmup = _first_frames(items, max(MIN_CALIBRATION_FRAMES, round(options.calibration_seconds * inputs.fps)))
         setup_started = time.perf_counter()
-        intrinsics, camera_source = _load_intrinsics(options, inputs.size, inputs.recorded_intrinsics)
+        intrinsics, camera_source, camera_guessed = _load_intrinsics(options, inputs.size, inputs.recorded_intrinsics)
+        floor = _floor_spec(options.floor)
+        vertical, intrinsics, camera_source, camera_guessed = _scene(warmup, intrinsics, camera_guessed, camera_source)
         calibration = calibrate([item[1] for item in warmup if has_person(item[1])], intrinsics, inputs.fps,
-                                options.height, _floor_spec(options.floor), mass=options.mass)
+                                options.height, floor, mass=options.mass, scene=vertical)
         character = calibration.character
         # Stage II's network is tiny: more intra-op threads only add synchronisation stalls
         # (p95 24 ms with 2 threads against 0.35 ms with one, measured here).
@@ -424,7 +449,7 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
             written.append(options.plots)
         stages = [s for s in (getattr(inputs, "detect", None), fitter, contacts, physics, retarget_stage)
                   if s is not None]
-        report = _report(inputs, options, calibration, camera_source, track, stages, stream_stats,
+        report = _report(inputs, options, calibration, camera_source, camera_guessed, track, stages, stream_stats,
                          physics_stage.finish(), physics_stage, character, wall, setup)
         if options.report is not None:
             write_atomic(options.report, json.dumps(report, indent=2).encode())
@@ -527,7 +552,8 @@ def plausibility(character, qs: FloatArray, contacts: NDArray[np.bool_], fps: fl
     }
 
 
-def _report(inputs: _Inputs, options: CaptureOptions, calibration: Calibration, camera_source: str, track: _Track,
+def _report(inputs: _Inputs, options: CaptureOptions, calibration: Calibration, camera_source: str,
+            camera_guessed: bool, track: _Track,
             stages: list[Timed], stream_stats: StageStats, physics_report: PhysicsReport, physics_stage: _Physics,
             character, wall: float, setup: float) -> dict[str, object]:
     n = len(track.times)
@@ -551,9 +577,12 @@ def _report(inputs: _Inputs, options: CaptureOptions, calibration: Calibration, 
                   "frames_without_person": track.no_person, "frames_of_another_person": inputs.subject.refused,
                   "frames_with_sides_swapped_back": inputs.sides.corrected,
                   "frames_dropped_late": track.dropped},
-        "subject": {"height_m": character.dims.height, "mass_kg": character.mass},
-        "camera": {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "source": camera_source},
-        "floor": {"method": calibration.floor.method, "estimated": calibration.floor.method.startswith("estimated"),
+        "subject": {"height_m": character.dims.height, "mass_kg": character.mass,
+                    "height_source": "given" if options.height is not None else "measured from the detector's 3D"},
+        "camera": {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy, "source": camera_source,
+                   "guessed": camera_guessed},
+        "floor": {"method": calibration.floor.method, "source": calibration.floor.source,
+                  "guessed": calibration.floor.guessed, "tilt_uncertainty_deg": calibration.floor.uncertainty_deg,
                   "description": calibration.floor.describe(),
                   "T_world_camera": calibration.T_world_camera.tolist()},
         "stages_ms": {s.name: s.summary() for s in stats},

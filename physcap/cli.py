@@ -178,7 +178,8 @@ def capture(
                                                             ".glb); repeat for several.")] = None,
     stream: Annotated[str | None, typer.Option(help="Stream poses live over UDP to HOST:PORT.")] = None,
     stream_format: Annotated[str, typer.Option(help="Stream protocol: own, json or vmc.")] = "own",
-    height: Annotated[float, typer.Option(help="Subject height, metres.")] = DEFAULT_HEIGHT,
+    height: Annotated[float | None, typer.Option(
+        help="Subject height, metres [default: measured from the detector's metric 3D].")] = None,
     mass: Annotated[float, typer.Option(help="Body mass, kilograms.")] = DEFAULT_MASS,
     fov: Annotated[float | None, typer.Option(help="Horizontal field of view of the camera, degrees.")] = None,
     intrinsics: Annotated[Path | None, typer.Option(help="JSON file with fx, fy, cx, cy in pixels.")] = None,
@@ -223,6 +224,13 @@ def capture(
     r = result.report
     typer.echo(f"captured {r['input']['frames']} frames at {r['fps']:.1f} fps "
                f"({r['input']['frames_without_person']} without a person); {r['floor']['description']}")
+    subject = r["subject"]
+    scale = f"subject {subject['height_m']:.2f} m ({subject['height_source']})"
+    if r["camera"]["guessed"]:
+        scale += "; the scale rests on a guessed field of view (give --fov or --intrinsics)"
+    elif r["camera"]["source"].startswith("estimated"):
+        scale += "; the scale rests on a field of view estimated from the scene's edges"
+    typer.echo(scale)
     latency = r["latency_ms"]["median"]
     typer.echo(("" if latency is None else f"latency median {latency:.1f} ms; ") + "plausibility (Stage I -> final): "
                f"PNP {r['plausibility']['stage1']['pnp']:.1%} -> {r['plausibility']['final']['pnp']:.1%}, "

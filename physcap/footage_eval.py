@@ -1,6 +1,6 @@
 """How faithful a capture is on real footage: each calibrated view of a take as the input.
 
-For a take (``physcap.footage``), every view is captured in turn, in three settings: the
+For a take (``physcap.footage``), every view's video is captured in turn, in three settings: the
 defaults (a guessed field of view, an estimated floor), with the calibration's intrinsics, and
 with the calibration's intrinsics and floor (the lab frame given as ``T_world_camera``). Each
 capture is scored against the take's 3D truth, with our camera taken to be the calibrated
@@ -64,17 +64,17 @@ STANCE_HEIGHT = 0.05  # m above the foot's lowest height over the take
 
 @dataclass(frozen=True)
 class ViewInput:
-    """One view's detections, recorded once and captured in every setting."""
+    """One view: its video and MediaPipe's detections in it (the capture's own, as the CNN is
+    deterministic), for the raw 3D that Stage I is compared with."""
 
     name: str
-    keypoints: Path  # recorded keypoint file
+    video: Path
     raw_positions: FloatArray  # (F, P, 3) MediaPipe's metric 3D of ``POINTS``, camera axes, hip-centred
     seen: NDArray[np.bool_]  # (F,) frames with a person
 
 
-def record_views(take: Take, names: list[str], folder: Path, on_view: Callable[[str], None] | None = None
-                 ) -> list[ViewInput]:
-    """Run the pose CNN over the take's views ``names``, keeping their keypoints in ``folder``."""
+def detect_views(take: Take, names: list[str], on_view: Callable[[str], None] | None = None) -> list[ViewInput]:
+    """Run the pose CNN over the take's views ``names``."""
     landmarks = [MEDIAPIPE_33.index(landmark) for _, landmark in POINTS.values()]
     views = []
     for name in names:
@@ -83,10 +83,8 @@ def record_views(take: Take, names: list[str], folder: Path, on_view: Callable[[
             on_view(name)
         with open_source(video) as frames, MediaPipePose() as detector:
             recording = keypoint_file.record(frames, detector.process, frames.fps, source=str(video))
-        path = folder / f"{name}.npz"
-        keypoint_file.save(recording, path)
         seen = recording.confidence.max(axis=1) > 0.0
-        views.append(ViewInput(name, path, recording.positions[:, landmarks], seen))
+        views.append(ViewInput(name, video, recording.positions[:, landmarks], seen))
     return views
 
 
@@ -104,7 +102,7 @@ def capture_view(take: Take, view: ViewInput, setting: str, folder: Path) -> Cap
     floor: str | Path = "auto" if setting != "calibrated" else _write_json(
         folder / f"{view.name}-floor.json", camera.T_lab_camera.tolist())
     options = CaptureOptions(report=folder / f"{view.name}-{setting}-report.json", intrinsics=intrinsics, floor=floor)
-    return capture(str(view.keypoints), options)
+    return capture(str(view.video), options)
 
 
 def _in_lab(result: CaptureResult, camera: CalibratedCamera, q: FloatArray, names: list[str]) -> FloatArray:
@@ -220,7 +218,7 @@ def evaluate_take(folder: Path, settings: tuple[str, ...] = SETTINGS, views: tup
         raise ConfigError(f"{folder}: no views {', '.join(unknown)} (it has {', '.join(take.cameras)})")
     results: dict[str, dict[str, object]] = {}
     with tempfile.TemporaryDirectory(prefix="physcap-footage-") as scratch:
-        inputs = record_views(take, list(views or take.videos), Path(scratch), on_view=None if log is None else
+        inputs = detect_views(take, list(views or take.videos), on_view=None if log is None else
                               (lambda name: log(f"detecting {name}")))
         for view in inputs:
             results[view.name] = {}

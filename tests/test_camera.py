@@ -1,4 +1,4 @@
-"""Intrinsics, projection, and the floor: given, estimated from feet with outliers, assumed."""
+"""Intrinsics, projection, and the floor: given, under the feet with a known up direction, assumed."""
 
 from __future__ import annotations
 
@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from physcap.camera import (
+    FLOOR_PERCENTILE,
+    FloorEstimate,
     Intrinsics,
-    estimate_floor,
+    floor_with_normal,
     floor_under_lowest_foot,
     invert_transform,
     look_at,
@@ -50,37 +52,6 @@ def test_floor_plane_gives_a_z_up_world_with_the_camera_above_it() -> None:
         world_from_transform(np.diag([1.0, 1.0, -1.0, 1.0]))
 
 
-def test_floor_estimated_from_feet_with_outliers_recovers_the_plane() -> None:
-    rng = np.random.default_rng(4)
-    truth = look_at([0.0, 0.0, 1.2], [4.0, 1.0, 0.5])
-    floor_world = np.column_stack((rng.uniform(2.5, 5.5, 300), rng.uniform(-1.0, 1.0, 300), rng.normal(0.0, 0.008, 300)))
-    lifted = np.column_stack((rng.uniform(2.5, 5.5, 90), rng.uniform(-1.0, 1.0, 90), rng.uniform(0.1, 0.6, 90)))
-    world = np.vstack((floor_world, lifted))  # 23 % outliers: feet in the air, bad detections
-    T_cw = invert_transform(truth)
-    points = world @ T_cw[:3, :3].T + T_cw[:3, 3]
-    estimate = estimate_floor(points)
-    up_true = T_cw[:3, 2]
-    assert np.degrees(np.arccos(estimate.normal @ up_true)) < 1.0
-    assert estimate.offset == pytest.approx(1.2, abs=0.01)
-    assert estimate.inlier_fraction == pytest.approx(300 / 390, abs=0.03)
-    assert estimate.rms < 0.012
-    heights = (points @ estimate.T_world_camera[:3, :3].T + estimate.T_world_camera[:3, 3])[:, 2]
-    assert np.median(np.abs(heights[:300])) < 0.01
-    assert "estimated" in estimate.describe()
-
-
-def test_floor_estimation_refuses_what_cannot_be_a_floor() -> None:
-    with pytest.raises(ConfigError, match="at least 6"):
-        estimate_floor(np.zeros((3, 3)))
-    rng = np.random.default_rng(2)
-    line = np.column_stack((rng.normal(0.0, 0.005, 50), np.full(50, 1.5), np.linspace(2.0, 6.0, 50)))
-    with pytest.raises(ConfigError, match="line"):
-        estimate_floor(line)
-    wall = rng.uniform([-1, -1, 3], [1, 1, 3], (50, 3))  # facing the camera
-    with pytest.raises(ConfigError, match="plausible|implausible"):
-        estimate_floor(wall)
-
-
 def test_unknown_floor_lies_under_the_lowest_foot_of_a_level_camera() -> None:
     feet = np.array([[0.0, 1.50, 3.0], [0.2, 1.45, 3.5], [0.1, 1.0, 3.0]])  # camera y points down
     estimate = floor_under_lowest_foot(feet, percentile=0.0)
@@ -88,3 +59,26 @@ def test_unknown_floor_lies_under_the_lowest_foot_of_a_level_camera() -> None:
     world = feet @ estimate.T_world_camera[:3, :3].T + estimate.T_world_camera[:3, 3]
     np.testing.assert_allclose(world[:, 2], [0.0, 0.05, 0.5], atol=1e-12)
     np.testing.assert_allclose(world[0, :2], [3.0, 0.0], atol=1e-12)  # x = forward, y = left
+
+
+def test_a_floor_with_a_known_up_lies_under_most_frames_lowest_feet() -> None:
+    # A rolled, pitched camera 1.6 m up; per frame four contact points, the lowest of them on
+    # the floor with 1 cm of noise, the others up to 0.3 m above it.
+    truth = look_at([0.0, 0.0, 1.6], [3.0, 0.5, 0.3])
+    roll = np.radians(10.0)
+    truth[:3, :3] = truth[:3, :3] @ np.array([[np.cos(roll), -np.sin(roll), 0.0], [np.sin(roll), np.cos(roll), 0.0],
+                                              [0.0, 0.0, 1.0]])
+    rng = np.random.default_rng(3)
+    world = np.concatenate((rng.uniform([2.5, -0.5, 0.0], [3.5, 0.5, 0.0], (200, 1, 3)),
+                            rng.uniform([2.5, -0.5, 0.05], [3.5, 0.5, 0.3], (200, 3, 3))), axis=1)
+    world[:, 0, 2] = rng.normal(0.0, 0.01, 200)
+    T_cw = invert_transform(truth)
+    feet = world @ T_cw[:3, :3].T + T_cw[:3, 3]
+    floor = floor_with_normal(T_cw[:3, 2], feet, "test", "scene", 1.0)
+    assert floor.source == "scene" and not floor.guessed and floor.uncertainty_deg == 1.0
+    np.testing.assert_allclose(floor.T_world_camera[2, :3], truth[2, :3], atol=1e-9)  # the same up, camera frame
+    lowest = (feet @ floor.T_world_camera[:3, :3].T + floor.T_world_camera[:3, 3])[..., 2].min(axis=1)
+    assert np.mean(lowest < -1e-9) == pytest.approx(FLOOR_PERCENTILE / 100.0, abs=0.01)
+    assert floor.offset == pytest.approx(1.6 - np.percentile(world[:, 0, 2], FLOOR_PERCENTILE), abs=1e-6)
+    with pytest.raises(ConfigError, match="floor source"):
+        FloorEstimate(floor.normal, floor.offset, 1.0, 0.0, 1, "test", floor.T_world_camera, "feet")

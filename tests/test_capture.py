@@ -148,7 +148,7 @@ def test_latency_is_null_when_no_frame_comes_after_the_warm_up(tmp_path: Path) -
     from physcap.capture import CaptureOptions, capture
 
     report_path = tmp_path / "report.json"
-    options = CaptureOptions(exports=(tmp_path / "anim.bvh",), report=report_path, calibration_frames=600)
+    options = CaptureOptions(exports=(tmp_path / "anim.bvh",), report=report_path, calibration_seconds=60.0)
     capture(str(SAMPLE), options)  # 480 frames, all of them waiting for the calibration
     report = json.loads(report_path.read_text())
     assert report["latency_ms"] == {"median": None, "p95": None, "frames": 0}

@@ -14,6 +14,7 @@ from physcap.calibration import calibrate
 from physcap.camera import Intrinsics
 from physcap.capture import CaptureOptions, capture
 from physcap.detect import ConsistentSides, MediaPipePose, SameSubject, has_person
+from physcap.footage import load_take
 from physcap.kinematic_fit import KinematicFitter
 from physcap.sources import open_source
 
@@ -39,16 +40,17 @@ def pose2sim(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_floor_of_a_high_camera_looking_down(pose2sim: Path) -> None:
-    # The lab camera stands about 2 m up and looks down on the force plate; the feet rest in
-    # one spot, so their own plane came out rolled 27 degrees, the camera 0.40 m above it.
+    # The lab camera stands 1.9 m up, looks down 23 degrees on the force plate and is rolled 13
+    # degrees (the take's calibration); the feet rest in one spot, so their own plane came out
+    # rolled 27 degrees, and a floor square to a roll-free body vertical 13.9 degrees off.
+    # Recorded keypoints carry no image, so the body's balance gives the floor's tilt.
+    camera = load_take(DATA / "footage" / "pose2sim_balancing").cameras["cam01"]
     recording = keypoint_file.load(pose2sim)
-    frames = [k for k in recording if has_person(k)][:30]
+    frames = [k for k in recording if has_person(k)][:60]
     floor = calibrate(frames, Intrinsics.default(*recording.image_size), recording.fps).floor
-    assert 1.2 <= floor.offset <= 3.0
-    assert abs(floor.normal[0]) < 0.05  # no roll
-    pitch = np.degrees(np.arctan2(-floor.normal[2], -floor.normal[1]))
-    assert 10.0 <= pitch <= 40.0
-    assert "body's vertical" in floor.method
+    assert floor.source == "balance" and floor.guessed
+    assert np.degrees(np.arccos(floor.normal @ camera.rotation[:, 2])) < 5.0
+    assert floor.offset == pytest.approx(camera.centre[2], abs=0.15)
 
 
 def test_the_subject_is_kept_when_another_person_is_found(sports2d: Path) -> None:

@@ -63,4 +63,4 @@ def test_fit_on_real_detections_reprojects_within_8_px_at_640_wide(balancing) ->
         bones.append(np.linalg.norm(named["l_knee"] - named["l_ankle"]))
     assert np.median(np.concatenate(errors)) < 8.0
     np.testing.assert_allclose(bones, character.dims.shank, rtol=1e-9)  # fixed bone lengths
-    assert character.dims.height == pytest.approx(1.75)
+    assert 1.5 <= character.dims.height <= 1.8  # MediaPipe's metric 3D of a subject of about 1.70 m
