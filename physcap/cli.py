@@ -346,3 +346,25 @@ def eval_footage(
     except PhyscapError as error:
         raise fail(error) from error
     typer.echo(json.dumps(results, indent=1) if json_output else format_results(results))
+
+
+@eval_app.command("floor")
+def eval_floor(
+    mocap: Annotated[Path, typer.Option(help="Folder of CMU-named BVH clips.", exists=True, file_okay=False)],
+    views: Annotated[int, typer.Option(min=1, help="Random cameras per clip.")] = 2,
+    seed: Annotated[int, typer.Option(help="Seed of every random draw.")] = 0,
+    jobs: Annotated[int, typer.Option("-j", "--jobs", min=1, help="Clips judged in parallel processes.")] = 1,
+    clips: Annotated[str | None, typer.Option(help="Only these clips, comma-separated.")] = None,
+    default_intrinsics: Annotated[bool, typer.Option(help="Calibrate with the capture's guessed focal length.")]
+    = False,
+    json_output: Annotated[bool, typer.Option("--json", help="Print the results as JSON only.")] = False,
+) -> None:
+    """The floor estimate on mocap seen by random cameras (roll, pitch, height) through Stage-I-like input."""
+    from .floor_check import check_floor, format_floor_check
+
+    try:
+        names = None if clips is None else [c for c in clips.split(",") if c]
+        check = check_floor(mocap, views, seed, names, jobs, default_intrinsics=default_intrinsics)
+    except PhyscapError as error:
+        raise fail(error) from error
+    typer.echo(check.to_json() if json_output else format_floor_check(check))

@@ -114,7 +114,7 @@ def clip_labels(points: MocapPoints) -> NDArray[np.bool_]:
     return np.concatenate((contact, stationary[:, None]), axis=1)
 
 
-def _look_at(eye: FloatArray, target: FloatArray, roll: float) -> FloatArray:
+def rolled_camera_rotation(eye: FloatArray, target: FloatArray, roll: float) -> FloatArray:
     """R_camera_world of an OpenCV camera at ``eye`` looking at ``target`` (world Z up)."""
     forward = (target - eye) / np.linalg.norm(target - eye)
     right = np.cross(forward, [0.0, 0.0, 1.0])
@@ -136,7 +136,7 @@ def project_random_camera(
     yaw = rng.uniform(0.0, 2.0 * np.pi)
     eye = np.array([centre[0] + distance * np.cos(yaw), centre[1] + distance * np.sin(yaw), rng.uniform(0.4, 2.2)])
     target = np.array([centre[0], centre[1], rng.uniform(0.6, 1.3)])
-    R_camera_world = _look_at(eye, target, roll=np.radians(rng.uniform(-5.0, 5.0)))
+    R_camera_world = rolled_camera_rotation(eye, target, roll=np.radians(rng.uniform(-5.0, 5.0)))
     width, height = IMAGE_SIZES[rng.integers(len(IMAGE_SIZES))]
     focal = 0.5 * max(width, height) / np.tan(0.5 * np.radians(rng.uniform(45.0, 75.0)))
     camera = (world - eye) @ R_camera_world.T
@@ -144,7 +144,7 @@ def project_random_camera(
     return focal * camera[..., :2] / depth + np.array([width, height]) / 2.0, (int(width), int(height))
 
 
-def _smooth_normal(rng: np.random.Generator, shape: tuple[int, ...], sigma_frames: float) -> FloatArray:
+def smooth_noise(rng: np.random.Generator, shape: tuple[int, ...], sigma_frames: float) -> FloatArray:
     """Unit-variance Gaussian noise correlated over frames (axis 0) with a Gaussian kernel."""
     noise = gaussian_filter1d(rng.standard_normal(shape), sigma_frames, axis=0, mode="nearest")
     return noise / max(float(noise.std()), 1e-9)
@@ -161,12 +161,12 @@ def detector_noise(
     level = rng.uniform(0.005, 0.03)  # noise std as a fraction of torso length
     feet = np.ones((1, n_points, 1))
     feet[0, [INPUT_POINTS.index(p) for p in INPUT_POINTS if p[2:] in ("ankle", "heel", "toe_tip")]] = 1.5
-    slow = _smooth_normal(rng, (n_frames, n_points, 2), rng.uniform(0.03, 0.12) * fps)
+    slow = smooth_noise(rng, (n_frames, n_points, 2), rng.uniform(0.03, 0.12) * fps)
     white = rng.standard_normal((n_frames, n_points, 2))
     noisy = image_xy + torso * feet * level * (0.8 * slow + 0.4 * white)
-    confidence = np.clip(0.85 + 0.08 * _smooth_normal(rng, (n_frames, n_points), 0.1 * fps), 0.0, 1.0)
+    confidence = np.clip(0.85 + 0.08 * smooth_noise(rng, (n_frames, n_points), 0.1 * fps), 0.0, 1.0)
     # Dropped joints: occluded for a while (1-7 % of the time), low confidence, larger error.
-    dropped = _smooth_normal(rng, (n_frames, n_points), 0.1 * fps) > rng.uniform(1.5, 2.3)
+    dropped = smooth_noise(rng, (n_frames, n_points), 0.1 * fps) > rng.uniform(1.5, 2.3)
     noisy += dropped[..., None] * torso * 0.15 * rng.standard_normal((n_frames, n_points, 2))
     confidence[dropped] = rng.uniform(0.0, 0.35, int(dropped.sum()))
     # Outliers: a joint jumps far away for a frame.
