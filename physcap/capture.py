@@ -2,7 +2,9 @@
 
 Per frame: Stage I (a file decoded ahead in one background thread, the CNN in another,
 overlapped with everything else on the second core; then the kinematic fit), Stage II
-(contacts), Stage III (physics), optional retargeting, the UDP stream and the preview.
+(contacts), Stage III (physics), optional retargeting, the UDP stream and the preview. A
+recorded input (not ``--live``, not a camera) is looked ahead: Stage III and what follows it
+run ``physcap.lookahead``'s 0.15 s behind Stage I, on a reference smoothed without lag.
 Memory stays bounded: frames are dropped as soon as they are processed; per frame only the
 43 coordinates and the contact data are kept, for the exported clip and the report.
 """
@@ -31,6 +33,7 @@ from .detect import ConsistentSides, MediaPipePose, SameSubject, has_person
 from .errors import ConfigError, FormatError
 from .files import write_atomic
 from .kinematic_fit import FitConfig, KinematicFitter
+from .lookahead import Lookahead, Reference
 from .metrics import foot_skating, jitter, non_penetration
 from .physics import PhysicsOptimiser, PhysicsReport
 from .preview import PreviewWriter, SkeletonPainter, plot_contacts_and_forces
@@ -112,6 +115,7 @@ class _Track:
     latencies_after_detect: list[float] = field(default_factory=list)  # CNN done -> pose out
     no_person: int = 0
     dropped: int = 0
+    looked_ahead: bool = False  # Stage III's reference smoothed over the frames around each one
 
 
 class _Physics:
@@ -152,8 +156,10 @@ class _Physics:
         self._tracking = False
         self._last: PhysicsPose | None = None
 
-    def process(self, kinematic: KinematicPose, state: ContactState) -> PhysicsPose:
-        """The final pose for one frame (world frame)."""
+    def process(self, kinematic: KinematicPose, state: ContactState,
+                rates: tuple[FloatArray, FloatArray] | None = None) -> PhysicsPose:
+        """The final pose for one frame (world frame); ``rates``: the velocity and acceleration
+        of ``kinematic.q`` when known (``PhysicsOptimiser.process``)."""
         found = False
         if kinematic.valid:
             found = not self._tracking or kinematic.t - self._last_seen > self.lost_after
@@ -173,7 +179,7 @@ class _Physics:
         height = self.support.height
         q = kinematic.q.copy()
         q[2] -= height
-        pose = self.stage.process(replace(kinematic, q=q), state)
+        pose = self.stage.process(replace(kinematic, q=q), state, rates)
         q = pose.q.copy()
         if pose.status.startswith("fallback") and not self.support.below:
             q[2] -= min(float(self.character.contact_points(q)[:, 2].min()), 0.0)
@@ -403,12 +409,18 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
         T_camera_world = invert_transform(calibration.T_world_camera)
         setup = time.perf_counter() - setup_started
         stream_stats = StageStats("stream")
-        for frame, keypoints, arrival, detected in _chain(warmup, items):
-            if not has_person(keypoints):
-                track.no_person += 1
-            state = contacts(keypoints)  # from the 2D keypoints alone; Stage I's optional E_planted uses it
-            kinematic = fitter(keypoints, state.contacts)
-            pose = physics(kinematic, state)
+        # A recorded input is looked ahead (Stage III's reference smoothed without lag); a live
+        # one is taken as it comes.
+        lookahead = None if options.live or inputs.description["kind"] == "webcam" else Lookahead(inputs.fps)
+        track.looked_ahead = lookahead is not None
+
+        def finish(frame: Frame | None, kinematic: KinematicPose, state: ContactState, arrival: float,
+                   detected: float, reference: Reference | None) -> None:
+            """Stage III and everything after it, for one frame."""
+            if reference is None or reference.qdot is None:
+                pose = physics(kinematic, state)
+            else:
+                pose = physics(replace(kinematic, q=reference.q), state, (reference.qdot, reference.qddot))
             if retarget_stage is not None or streamer is not None:
                 root, rotations = pose.q[:3], matrix_to_quat(character.local_rotations(pose.q)[0])
             if retarget_stage is not None:
@@ -431,6 +443,20 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
                                physics_stage.support.height)
             if on_frame is not None:
                 on_frame(len(track.times), inputs.frame_count)
+
+        for frame, keypoints, arrival, detected in _chain(warmup, items):
+            if not has_person(keypoints):
+                track.no_person += 1
+            state = contacts(keypoints)  # from the 2D keypoints alone; Stage I's optional E_planted uses it
+            kinematic = fitter(keypoints, state.contacts)
+            kept = (frame if preview is not None else None, kinematic, state, arrival, detected)
+            if lookahead is None:
+                finish(*kept, None)
+                continue
+            for held, reference in lookahead.push(kinematic.t, kinematic.q, kinematic.valid, kept):
+                finish(*held, reference)
+        for held, reference in lookahead.flush() if lookahead is not None else ():
+            finish(*held, reference)
         _check_complete(spec, inputs, track)
         wall = time.perf_counter() - started - setup
         times, contacts_used = np.array(track.times), np.array(track.contacts)
@@ -591,7 +617,8 @@ def _report(inputs: _Inputs, options: CaptureOptions, calibration: Calibration, 
         "setup_s": setup,
         "latency_ms": spread(track.latencies),
         "latency_after_cnn_ms": spread(track.latencies_after_detect),
-        "physics": {"frames": physics_report.frames, "corrected_frames": physics_report.corrected_frames,
+        "physics": {"reference": "looked ahead (recorded input)" if track.looked_ahead else "as it comes (live)",
+                    "frames": physics_report.frames, "corrected_frames": physics_report.corrected_frames,
                     "fallback_frames": physics_report.fallback_frames,
                     "fallbacks": dict(physics_report.fallbacks), "restarts": physics_stage.restarts},
         "support": {"changes": [{"t": t, "height_m": h} for t, h in physics_stage.support.changes]},

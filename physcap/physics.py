@@ -382,7 +382,8 @@ class PhysicsOptimiser:
         self._qdot = np.zeros(N_Q)
         self._q_kin_prev = np.zeros(N_Q)  # the previous frame's kinematic pose, corrected
         self._q_raw_prev = np.zeros(N_Q)  # and as Stage I gave it (or as predicted)
-        self._qdot_kin_prev = np.zeros(N_Q)
+        self._qdot_kin_prev = np.zeros(N_Q)  # its velocity and acceleration (as fed forward)
+        self._qddot_kin_prev = np.zeros(N_Q)
         self._qdot_kin_smooth = np.zeros(N_Q)
         self._tilt = np.zeros(3)  # accumulated upright correction, rotation vector (rad)
         self._straighten = np.zeros(4)  # accumulated knee (l, r) and hip (l, r) straightening, rad
@@ -394,8 +395,14 @@ class PhysicsOptimiser:
 
     # -- per frame ------------------------------------------------------------------------------
 
-    def process(self, pose: KinematicPose, contacts: ContactState) -> PhysicsPose:
-        """The physically plausible pose for one frame of Stage I and Stage II results."""
+    def process(self, pose: KinematicPose, contacts: ContactState,
+                rates: tuple[FloatArray, FloatArray] | None = None) -> PhysicsPose:
+        """The physically plausible pose for one frame of Stage I and Stage II results.
+
+        ``rates``: the velocity and acceleration (43,) of ``pose.q`` when they are known, as
+        for a smoothed recorded input (``physcap.lookahead``): then the PD tracks them with the
+        acceleration fed forward in full, instead of the rates estimated from the frames so far.
+        """
         self.report.frames += 1
         q_kin = np.array(pose.q)
         first = self._q is None
@@ -410,24 +417,51 @@ class PhysicsOptimiser:
                 q_kin[2] -= 0.5 * GRAVITY * dt * dt
         elif not first:  # the PD acts on Euler angles: compare like with like
             q_kin[3:6] = nearest_euler(q_kin[3:6], self._q[3:6])
+        other_branch = abs(_wrap(q_kin[4] - pose.q[4])) > 1e-6  # (y + pi, pi - p, r + pi): the pitch runs backwards
         self._q_raw_prev = q_kin
         q_kin = self._correct_pose(q_kin, contacts)
         if first:  # the state starts at the first pose; its velocity is known one frame later
             self._q, self._q_kin_prev = q_kin.copy(), q_kin.copy()
-        qdot_kin = (q_kin - self._q_kin_prev) * self.fps
-        if self.report.frames == 2:
+        given = rates is not None and pose.valid
+        if given:
+            rates = (np.array(rates[0]), np.array(rates[1]))
+            if other_branch:
+                rates[0][4], rates[1][4] = -rates[0][4], -rates[1][4]
+            qdot_kin, qddot_kin = rates
+        else:
+            qdot_kin = (q_kin - self._q_kin_prev) * self.fps
+        if self.report.frames == 2 or (first and given):
             self._qdot = qdot_kin.copy()
             self._qdot_kin_prev = qdot_kin
             self._qdot_kin_smooth = qdot_kin.copy()
-        smooth = self._qdot_kin_smooth + self.config.velocity_smoothing * (qdot_kin - self._qdot_kin_smooth)
-        qddot_kin = (smooth - self._qdot_kin_smooth) * self.fps
-        self._qdot_kin_smooth = smooth
+        if given:
+            self._qdot_kin_smooth = qdot_kin.copy()
+        else:
+            smooth = self._qdot_kin_smooth + self.config.velocity_smoothing * (qdot_kin - self._qdot_kin_smooth)
+            qddot_kin = self.config.kinematic_acceleration_gain * ((smooth - self._qdot_kin_smooth) * self.fps)
+            self._qdot_kin_smooth = smooth
         held = self._update_anchors(q_kin, contacts.contacts)
+        if first and given:
+            # The state is this frame's pose and velocity: nothing to simulate yet. Semi-implicit
+            # Euler's velocities lie half a step before its positions (q += dt * qdot after qdot
+            # += dt * qddot), hence the velocity half a step back.
+            self._qdot = qdot_kin - 0.5 * self.dt * qddot_kin
+            self._q_kin_prev, self._qdot_kin_prev, self._qddot_kin_prev = q_kin, qdot_kin, qddot_kin
+            return PhysicsPose(pose.t, q_kin, qdot_kin, np.zeros(_N_CONTACTS, bool), np.zeros((_N_CONTACTS, 3)),
+                               np.zeros(6), "ok")
+        steps = np.arange(self.n_steps)[:, None] / self.n_steps
+        if given:
+            # Known rates at both frames' times: each step's targets at its own time, the velocity
+            # half a step back (above); so a smooth reference is tracked without lag.
+            velocities = self._qdot_kin_prev + (steps - 0.5 / self.n_steps) * (qdot_kin - self._qdot_kin_prev)
+            accelerations = self._qddot_kin_prev + steps * (qddot_kin - self._qddot_kin_prev)
+        else:  # the interval's mean velocity and the smoothed velocity's change, for every step
+            velocities, accelerations = np.tile(qdot_kin, (self.n_steps, 1)), np.tile(qddot_kin, (self.n_steps, 1))
         try:
-            result = self._simulate(q_kin, qdot_kin, qddot_kin, held)
+            result = self._simulate(q_kin, velocities, accelerations, held)
         except SolverError as error:
             result = self._fall_back(q_kin, qdot_kin, str(error), pose.t)
-        self._q_kin_prev, self._qdot_kin_prev = q_kin, qdot_kin
+        self._q_kin_prev, self._qdot_kin_prev, self._qddot_kin_prev = q_kin, qdot_kin, qddot_kin
         q, qdot, used, forces, wrench, status = result
         return PhysicsPose(pose.t, q, qdot, used, forces, wrench, status)
 
@@ -476,20 +510,22 @@ class PhysicsOptimiser:
         return (q_kin, qdot_kin, np.zeros(_N_CONTACTS, bool), np.zeros((_N_CONTACTS, 3)), np.zeros(6),
                 f"fallback: {reason}")
 
-    def _simulate(self, q_kin: FloatArray, qdot_kin: FloatArray, qddot_kin: FloatArray,
+    def _simulate(self, q_kin: FloatArray, velocities: FloatArray, accelerations: FloatArray,
                   flags: NDArray[np.bool_]) -> tuple:
-        """Steps (a)-(e) ``n`` times from the current state; raises SolverError on failure."""
+        """Steps (a)-(e) ``n`` times from the current state towards the line from the last
+        frame's kinematic pose to ``q_kin``, each step with its velocity target and its
+        acceleration fed forward (``velocities``, ``accelerations``: (n, 43)); raises
+        SolverError on failure."""
         q, qdot = self._q.copy(), self._qdot.copy()
         q_from = self._q_kin_prev
         forces = np.zeros((_N_CONTACTS, 3))
         wrench = np.zeros(6)
         used = np.zeros(_N_CONTACTS, bool)
         cfg = self.config
-        feed_forward = cfg.kinematic_acceleration_gain * qddot_kin
         for i in range(self.n_steps):
             alpha = i / self.n_steps  # the reference at the step's start time, where q and qdot are
             q_ref = q_from + alpha * (q_kin - q_from)
-            error, rate = q_ref - q, qdot_kin - qdot
+            error, rate, feed_forward = q_ref - q, velocities[i] - qdot, accelerations[i]
             qddot_des = feed_forward + self._kp * error + self._kd * rate
             root_des = feed_forward[:3] + cfg.force_root_linear_kp * error[:3] + cfg.force_root_linear_kd * rate[:3]
             qddot, lam, tau, in_contact = self._step(q, qdot, qddot_des, root_des, flags)

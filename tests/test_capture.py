@@ -50,6 +50,7 @@ def test_capture_of_recorded_keypoints_writes_every_output(tmp_path: Path) -> No
     assert final["pnp"] >= 0.98 and final["pnp"] >= stage1["pnp"]
     assert final["foot_skating_m_per_s"] < stage1["foot_skating_m_per_s"]
     assert report["physics"]["fallback_frames"] == 0
+    assert report["physics"]["reference"] == "looked ahead (recorded input)"
     assert (tmp_path / "grf.png").read_bytes()[:4] == b"\x89PNG"
     # The exported motion is the capture's: the root walks where the mocap walked (metres).
     clip = exporters.load(tmp_path / "anim.usda")
@@ -153,3 +154,16 @@ def test_latency_is_null_when_no_frame_comes_after_the_warm_up(tmp_path: Path) -
     report = json.loads(report_path.read_text())
     assert report["latency_ms"] == {"median": None, "p95": None, "frames": 0}
     assert exporters.load(tmp_path / "anim.bvh").n_frames == 480
+
+
+def test_a_recorded_input_is_followed_without_lag(tmp_path: Path) -> None:
+    from physcap.capture import CaptureOptions, capture
+    from physcap.metrics import lag
+
+    result = capture(str(SAMPLE), CaptureOptions(report=tmp_path / "report.json"))
+    character, motion = result.calibration.character, result.motion
+    stage1 = np.array([character.point_positions(q) for q in motion.q_kinematic])
+    final = np.array([character.point_positions(q) for q in motion.q_final])
+    assert lag(final, stage1) == 0
+    # The reference is smoothed, not Stage I's own jitter: less of it in the final pose.
+    assert result.report["plausibility"]["final"]["jitter_m"] < result.report["plausibility"]["stage1"]["jitter_m"]
