@@ -64,8 +64,12 @@ BALANCE_ITERATIONS = 3
 PRESSURE_AHEAD = 0.03
 # The scene's vertical edges are taken for the world's vertical only this close to the body's
 # balance: the balance is good to a few degrees, so a larger gap means the edges were something
-# else (a slanted roof, a tiled floor's lines).
+# else (a slanted roof, a tiled floor's lines). Unless the balance itself is that unsure: its
+# frames' spread over their square root, times BALANCE_SIGNIFICANCE (on the 640x480 copy of
+# sports2d, jumping jacks on a box, 9 resting frames spread 22 deg: 7 deg; the lab take's views,
+# 46-56 frames spread 8-9 deg: 1.2-1.3 deg).
 MAX_SCENE_BODY_ANGLE_DEG = 15.0
+BALANCE_SIGNIFICANCE = 3.0
 # How far off each up direction typically is (degrees), reported with the floor: the scene's
 # vertical edges, measured on the four calibrated lab views (0.2-1.0 deg); the balance, the
 # median error on CMU mocap seen by random cameras through MediaPipe-like input
@@ -221,7 +225,22 @@ def _observe(character: Character, intrinsics: Intrinsics, keypoints: Sequence[K
                      character.dims.height)
 
 
-def _pressure_direction(observed: _Observed, supporting: NDArray[np.bool_]) -> FloatArray:
+@dataclass(frozen=True, slots=True)
+class Balance:
+    """The body's balance over the calibration frames: the mean up direction (camera frame),
+    how many frames it averages and the RMS angle (degrees) of theirs about it."""
+
+    up: FloatArray
+    frames: int
+    spread_deg: float
+
+    @property
+    def standard_error_deg(self) -> float:
+        """How far the mean direction may lie off by chance (the frames' spread over sqrt(frames))."""
+        return self.spread_deg / float(np.sqrt(self.frames))
+
+
+def _pressure_direction(observed: _Observed, supporting: NDArray[np.bool_]) -> Balance:
     """The mean direction (camera frame) from the ``supporting`` points' (F, 4) centre of
     pressure to the centre of mass, over the frames where some point supports."""
     rows = supporting.any(axis=1)
@@ -236,8 +255,11 @@ def _pressure_direction(observed: _Observed, supporting: NDArray[np.bool_]) -> F
         pressure[flat, forefoot] += ahead * along[flat]
     weights = supporting[..., None]
     towards = com - (pressure * weights).sum(axis=1) / weights.sum(axis=1)
-    up = np.mean(towards / np.linalg.norm(towards, axis=1, keepdims=True), axis=0)
-    return up / np.linalg.norm(up)
+    towards /= np.linalg.norm(towards, axis=1, keepdims=True)
+    up = np.mean(towards, axis=0)
+    up /= np.linalg.norm(up)
+    spread = float(np.degrees(np.sqrt(np.mean(np.arccos(np.clip(towards @ up, -1.0, 1.0)) ** 2))))
+    return Balance(up, int(np.count_nonzero(rows)), spread)
 
 
 def _lowest(observed: _Observed, up: FloatArray) -> NDArray[np.bool_]:
@@ -246,7 +268,7 @@ def _lowest(observed: _Observed, up: FloatArray) -> NDArray[np.bool_]:
     return observed.resting & (heights <= heights.min(axis=1, keepdims=True) + SUPPORT_BAND)
 
 
-def balance_up(observed: _Observed) -> FloatArray | None:
+def balance_up(observed: _Observed) -> Balance | None:
     """The up direction a balanced body shows (camera frame), or None without enough resting frames.
 
     A standing or walking person keeps the centre of mass above the feet that carry it, on
@@ -270,16 +292,16 @@ def balance_up(observed: _Observed) -> FloatArray | None:
         supporting = observed.resting & foot
         if np.count_nonzero(supporting.any(axis=1)) < MIN_BALANCE_FRAMES:
             continue
-        up = _pressure_direction(observed, supporting)
-        lowest = _lowest(observed, up)
+        balance = _pressure_direction(observed, supporting)
+        lowest = _lowest(observed, balance.up)
         rows = supporting.any(axis=1)
         score = float(np.mean(np.all(lowest[rows] >= supporting[rows], axis=1)))
         if score > best_score + 1e-9:
-            best, best_score = up, score
-    up = best
+            best, best_score = balance, score
+    balance = best
     for _ in range(BALANCE_ITERATIONS):
-        up = _pressure_direction(observed, _lowest(observed, up))
-    return up
+        balance = _pressure_direction(observed, _lowest(observed, balance.up))
+    return balance
 
 
 def _angle_deg(a: FloatArray, b: FloatArray) -> float:
@@ -305,17 +327,25 @@ def estimate_scene_floor(character: Character, intrinsics: Intrinsics, keypoints
     body = balance_up(observed)
     rows = observed.resting.any(axis=1)
     standing = observed.feet[rows] if np.count_nonzero(rows) >= MIN_BALANCE_FRAMES else observed.feet
-    if scene is not None and (body is None or _angle_deg(scene.up, body) <= MAX_SCENE_BODY_ANGLE_DEG):
-        agreement = "" if body is None else f", {_angle_deg(scene.up, body):.0f} deg from the body's balance"
-        return floor_with_normal(scene.up, standing, f"square to {scene.describe()}{agreement}, under the resting "
-                                 "feet", "scene", SCENE_UNCERTAINTY_DEG)
-    rejected = "" if scene is None else (f"; the scene's edges, {_angle_deg(scene.up, body):.0f} deg from it, "
-                                         "were not taken for vertical")
+    if scene is not None:
+        if body is None:
+            return floor_with_normal(scene.up, standing, f"square to {scene.describe()}, under the resting feet",
+                                     "scene", SCENE_UNCERTAINTY_DEG)
+        gap = _angle_deg(scene.up, body.up)
+        # A disagreement counts only beyond what the balance's own frames leave open.
+        tolerance = max(MAX_SCENE_BODY_ANGLE_DEG, BALANCE_SIGNIFICANCE * body.standard_error_deg)
+        if gap <= tolerance:
+            return floor_with_normal(scene.up, standing, f"square to {scene.describe()}, {gap:.0f} deg from the "
+                                     "body's balance, under the resting feet", "scene", SCENE_UNCERTAINTY_DEG)
+        rejected = f"; the scene's edges, {gap:.0f} deg from it, were not taken for vertical"
+    else:
+        rejected = ""
     if body is None:
         guess = floor_under_lowest_foot(observed.feet.reshape(-1, 3))
-        return replace(guess, method=f"{guess.method} (no resting feet to balance on{rejected})")
-    return floor_with_normal(body, standing, f"square to the body's balance over {np.count_nonzero(rows)} frames, "
-                             f"under the resting feet{rejected}", "balance", BALANCE_UNCERTAINTY_DEG)
+        return replace(guess, method=f"{guess.method} (no resting feet to balance on)")
+    return floor_with_normal(body.up, standing, f"square to the body's balance over {body.frames} frames (spread "
+                             f"{body.spread_deg:.0f} deg), under the resting feet{rejected}", "balance",
+                             BALANCE_UNCERTAINTY_DEG)
 
 
 def _resting_contacts(keypoints: Sequence[Keypoints], fps: float, min_confidence: float) -> NDArray[np.bool_]:

@@ -32,11 +32,14 @@ DEFAULT_FOCAL_PER_LONG_SIDE = 1.0
 _UP_LEVEL_CAMERA = np.array([0.0, -1.0, 0.0])
 # Where the floor lies among the frames' lowest contact points (percentile): Stage I's resting
 # feet jitter about it, and a floor through their median leaves half of them under it, which
-# Stage III then lifts, body and image with it. Measured on the calibrated lab take's four
-# views (the scene's tilt): camera height error at the median -0.04 / -0.12 / -0.04 / -0.09 m,
-# input-view e_2D Stage I -> final +7.1 / +11.8 / +2.1 / +0.4 px; at the 10th percentile
-# +0.05 / -0.06 / +0.03 / -0.05 m, +2.3 / +6.3 / +3.7 / +1.8 px (docs/floor-card.md).
-FLOOR_PERCENTILE = 10.0
+# Stage III then lifts, body and image with it; a floor far under them leaves flagged feet
+# floating over the contact height, not held, skating. Measured on the calibrated lab take's
+# four views (the scene's tilt, default options; Stage I -> final input-view e_2D) and the
+# capture benchmark's clips (final foot skating as a share of Stage I's: pose2sim / sports2d
+# 640x480 / sports2d), with Stage III's sight_angle 0.04 rad: the median +9.4 / +7.7 / +3.2 /
+# +0.5 px, skating 0.18 / 0.20 / 0.18; the 25th percentile +1.7 / +5.1 / +3.4 / +1.6 px, 0.29 /
+# 0.23 / 0.19; the 10th +1.7 / +4.1 / +2.8 / +2.0 px, 0.30 / 0.26 / 0.20 (docs/real-footage-card.md).
+FLOOR_PERCENTILE = 25.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -124,15 +124,17 @@ class PhysicsConfig:
     # the image, while one moved across it leaves it. An angle, not a distance: Stage I's error
     # grows with the distance (and its depth is corrected along the optical axis, which is
     # across a foot's line of sight by the angle between them), while the image is the same
-    # whatever the distance. Measured with the calibration's intrinsics and floor on the
-    # calibrated lab take's four views (3.5-4.5 m away; Stage I's input-view e_2D against the
-    # final's), and final foot skating as a share of Stage I's on the recorded keypoints of
-    # sports2d / pose2sim: the previous rule (within release_distance horizontally, or within
-    # 0.2 m of the line of sight and release_distance across it) +3.4 / +6.6 / +4.2 / +2.6 px,
-    # skating 0.21 / 0.18; 0.05 m whatever the distance +2.3 / +7.3 / +2.9 / +2.5 px, skating
-    # 0.34 / 0.22; 0.015 rad +2.4 / +7.3 / +3.1 / +2.5 px, skating 0.19 / 0.22; 0.02 rad as
-    # the previous rule.
-    sight_angle: float = 0.015  # rad
+    # whatever the distance. Measured on the calibrated lab take's four views (3.5-4.5 m away,
+    # the calibration's intrinsics and floor, recorded input looked ahead; Stage I's input-view
+    # e_2D against the final's) and on the capture benchmark's clips (final foot skating as a
+    # share of Stage I's, default options: pose2sim / sports2d 640x480 / sports2d): 0.015 rad
+    # +0.8 / +0.6 / +2.2 / +2.2 px, skating 0.37 / 0.43 / 0.20; 0.025 rad +1.4 / +1.5 / +3.1 /
+    # +2.2 px, 0.29 / 0.35 / 0.19; 0.04 rad +1.4 / +1.9 / +3.1 / +2.2 px, 0.29 / 0.23 / 0.19 (with
+    # the floor at the 25th percentile, camera.FLOOR_PERCENTILE); 0.06 rad the same as 0.04 but
+    # 640x480's 0.24. The previous rule (within 0.2 m of the line of sight and 0.12 m across it)
+    # let a held foot sit 0.2 m off Stage I's line of sight: 50-100 px at 3.5 m. Physics bench
+    # at 0.04 rad: skating median 0.214 -> 0.199 of the input's, the other targets unchanged.
+    sight_angle: float = 0.04  # rad
     step: float = 0.01  # phi at 25 fps, s; at other rates n = round(1 / (fps * step)) steps of 1 / (fps * n)
     # Eq. 5's feed-forward qddot_kin is the change of an exponentially smoothed input velocity
     # (each frame weighs velocity_smoothing; the same velocity predicts frames Stage I dropped).
