@@ -10,6 +10,7 @@ from shared_paths import CMU
 
 from physcap.calibration import MAX_SCENE_BODY_ANGLE_DEG, calibrate
 from physcap.camera import Intrinsics
+from physcap.contact_data import rolled_camera_rotation
 from physcap.mocap import MocapPoints, keypoints_from_mocap, load_points
 from physcap.scene import SceneVertical
 
@@ -24,15 +25,11 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 def rolled_camera(target: np.ndarray, roll_deg: float, pitch_deg: float, distance: float = 4.0) -> np.ndarray:
     """T_world_camera of a camera ``distance`` m from ``target`` (horizontally, along -y),
     pitched down to look at it and rolled about its axis."""
-    pitch, roll = np.radians(pitch_deg), np.radians(roll_deg)
-    forward = np.array([0.0, np.cos(pitch), -np.sin(pitch)])
-    right = np.array([1.0, 0.0, 0.0])
-    down = np.cross(forward, right)
-    c, s = np.cos(roll), np.sin(roll)
-    right, down = c * right + s * down, -s * right + c * down
+    pitch = np.radians(pitch_deg)
+    eye = target - distance * np.array([0.0, 1.0, -np.tan(pitch)])
     T = np.eye(4)
-    T[:3, :3] = np.column_stack((right, down, forward))
-    T[:3, 3] = target - distance / np.cos(pitch) * forward
+    T[:3, :3] = rolled_camera_rotation(eye, target, np.radians(roll_deg)).T
+    T[:3, 3] = eye
     return T
 
 

@@ -10,6 +10,7 @@ import pytest
 from shared_paths import DATA
 
 from physcap.camera import Intrinsics
+from physcap.contact_data import rolled_camera_rotation
 from physcap.detect import MediaPipePose
 from physcap.footage import load_take
 from physcap.records import Frame
@@ -25,14 +26,8 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
 def _camera(roll_deg: float, pitch_deg: float) -> np.ndarray:
     """R_camera_world of a camera at the origin looking along world +y, pitched down, rolled
     (world Z up); the world's up in camera coordinates is its third column."""
-    pitch, roll = np.radians(pitch_deg), np.radians(roll_deg)
-    forward = np.array([0.0, np.cos(pitch), -np.sin(pitch)])
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
-    c, s = np.cos(roll), np.sin(roll)
-    right, down = c * right + s * down, -s * right + c * down
-    return np.stack((right, down, forward))
+    pitch = np.radians(pitch_deg)
+    return rolled_camera_rotation(np.zeros(3), np.array([0.0, np.cos(pitch), -np.sin(pitch)]), np.radians(roll_deg))
 
 
 def _room(R: np.ndarray, focal: float) -> np.ndarray:

@@ -1,0 +1,102 @@
+"""The calibrated multi-camera take (``physcap.footage``) and the capture's evaluation on it
+(``physcap.footage_eval``): the real take read in the right axes, metrics with known answers,
+bad takes refused, and one view captured and scored end to end."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from shared_paths import DATA
+
+from physcap.errors import ConfigError, FormatError
+from physcap.footage import TRC_TO_LAB, load_take
+from physcap.footage_eval import POINTS, evaluate_take, score_pose
+
+TAKE = DATA / "footage" / "pose2sim_balancing"
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def take():
+    return load_take(TAKE)
+
+
+def truth_points(take) -> np.ndarray:
+    return np.stack([take.marker(marker) for marker, _ in POINTS.values()], axis=1)
+
+
+def test_the_real_take_is_read_in_the_labs_axes(take) -> None:
+    assert sorted(take.cameras) == ["cam01", "cam02", "cam03", "cam04"]
+    assert take.truth.shape == (100, 21, 3) and take.fps == 60.0
+    # Z up, the lab floor at z = 0: the feet lie just above it, the head 1.5-1.8 m up.
+    assert 0.0 < take.marker("RBigToe")[:, 2].min() < 0.1
+    assert 1.5 < take.marker("Head")[:, 2].max() < 1.8
+    for camera in take.cameras.values():
+        assert 1.5 < camera.centre[2] < 2.3  # the lab cameras stand 1.7-2.1 m up
+        pixels = camera.project(take.truth)
+        assert np.all((pixels >= 0.0) & (pixels <= camera.size))
+
+
+def test_a_pose_scored_against_itself_has_no_error_and_a_scaled_one_its_depth_bias(take) -> None:
+    truth = truth_points(take)
+    frames = np.ones(len(truth), bool)
+    exact = score_pose(take, "cam02", truth, None, frames)
+    assert exact["depth_bias"] == pytest.approx(0.0, abs=1e-12)
+    assert exact["pa_mpjpe_mm"] < 1e-6 and exact["global_mpjpe_mm"] < 1e-6
+    assert max(exact["e2d_px"].values()) < 1e-6 and exact["lag_frames"] == 0
+    # 10 % further along every line of sight of cam02: the same image in cam02, a depth bias of
+    # +10 %, and none in the other views once that depth scale is taken out.
+    camera = take.cameras["cam02"]
+    further = (camera.to_camera(truth) * 1.1 - camera.translation) @ camera.rotation
+    scaled = score_pose(take, "cam02", further, None, frames)
+    assert scaled["depth_bias"] == pytest.approx(0.1, abs=1e-9)
+    assert max(scaled["e2d_px"].values()) < 1e-6
+    assert scaled["global_mpjpe_mm"] > 100.0
+    # Soles 2 cm under the lab floor in every frame: no frame passes PNP.
+    soles = np.zeros((len(truth), 4, 3)) + [0.0, 0.0, -0.02]
+    assert score_pose(take, "cam02", truth, soles, frames)["pnp_lab"] == 0.0
+
+
+def test_a_take_in_other_axes_or_incomplete_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(FormatError, match="expected a calibration"):
+        load_take(tmp_path)
+    copy = tmp_path / "take"
+    (copy / "pose-3d").mkdir(parents=True)
+    (copy / "videos").symlink_to(TAKE / "videos")
+    shutil.copy(TAKE / "Calib_qualisys.toml", copy)
+    source = next(p for p in (TAKE / "pose-3d").glob("*.trc") if "filt" not in p.stem)
+    lines = source.read_text().splitlines()
+    swapped = lines[:5]
+    for line in lines[5:]:  # Z up in the file as well: the lab axes applied twice
+        cells = line.split("\t")
+        values = np.array(cells[2:], dtype=float).reshape(-1, 3) @ TRC_TO_LAB.T
+        swapped.append("\t".join(cells[:2] + [repr(float(v)) for v in values.ravel()]))
+    (copy / "pose-3d" / source.name).write_text("\n".join(swapped) + "\n")
+    with pytest.raises(FormatError, match="not in Pose2Sim's axes"):
+        load_take(copy)
+
+
+def test_one_view_captured_and_scored(take) -> None:
+    results = evaluate_take(TAKE, ("calibrated",), ("cam04",))
+    scores = results["views"]["cam04"]["calibrated"]
+    assert scores["floor"]["normal_error_deg"] < 1e-6 and abs(scores["floor"]["camera_height_error_m"]) < 1e-6
+    poses = scores["poses"]
+    assert set(poses) == {"raw", "stage1", "final"}
+    assert poses["final"]["pnp_lab"] >= 0.98
+    assert 50.0 < poses["stage1"]["pa_mpjpe_mm"] < 150.0  # a real detector on a real take
+    assert abs(poses["stage1"]["depth_bias"]) < 0.1
+    assert scores["input_e2d_change_px"] == pytest.approx(
+        poses["final"]["e2d_px"]["cam04"] - poses["stage1"]["e2d_px"]["cam04"])
+    with pytest.raises(ConfigError, match="no views cam09"):
+        evaluate_take(TAKE, ("calibrated",), ("cam09",))
+
+
+def test_the_command_refuses_unknown_settings() -> None:
+    result = subprocess.run([sys.executable, "-m", "physcap", "eval", "footage", str(TAKE), "--settings", "best"],
+                            cwd=ROOT, capture_output=True, text=True)
+    assert result.returncode == 2 and "--settings" in result.stderr
