@@ -31,7 +31,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from .body import DEFAULT_MASS, BodyDimensions
+from .body import _HEIGHT_FRACTIONS, DEFAULT_MASS, BodyDimensions
 from .camera import (
     FloorEstimate,
     Intrinsics,
@@ -60,7 +60,7 @@ BALANCE_ITERATIONS = 3
 # Where a flat foot's centre of pressure lies ahead of its heel and forefoot contact points'
 # midpoint, as a share of the subject's height: the character's centre of mass stood 5-6 cm
 # ahead of it on CMU's standing and walking clips (subjects 02, 05, 14, 49, 135; error-free
-# input), about 0.03 of their height (docs/floor-card.md).
+# input), about 0.03 of their height (docs/real-footage-card.md).
 PRESSURE_AHEAD = 0.03
 # The scene's vertical edges are taken for the world's vertical only this close to the body's
 # balance: the balance is good to a few degrees, so a larger gap means the edges were something
@@ -105,7 +105,17 @@ def body_from_keypoints(keypoints: Sequence[Keypoints], height: float | None = N
                         min_confidence: float = 0.5) -> BodyDimensions:
     """Segment lengths measured on the given frames' 3D keypoints, scaled to ``height`` (m)."""
     tracks = point_tracks(keypoints, min_confidence)
-    dims = BodyDimensions.from_joint_positions({k: v for k, v in tracks.items() if np.isfinite(v).any()})
+    legs = [(_median_distance(tracks, f"{s}_hip", f"{s}_knee"), _median_distance(tracks, f"{s}_knee", f"{s}_ankle"))
+            for s in "lr"]
+    legs = [thigh + shank for thigh, shank in legs if thigh is not None and shank is not None]
+    if height is not None and legs:
+        # The detector's proportions at the subject's size, whatever its 3D's units.
+        implied = float(np.mean(legs)) / (_HEIGHT_FRACTIONS["thigh"] + _HEIGHT_FRACTIONS["shank"])
+        tracks = {k: v * (height / implied) for k, v in tracks.items()}
+    try:
+        dims = BodyDimensions.from_joint_positions({k: v for k, v in tracks.items() if np.isfinite(v).any()})
+    except ConfigError as exc:  # the legs measured out of any person's range: keypoints in other units
+        raise ConfigError(f"the keypoints' 3D does not measure a person ({exc}): give the subject's height") from exc
     updates: dict[str, float] = {}
     shoulders = [t for t in (tracks.get("l_shoulder"), tracks.get("r_shoulder")) if t is not None]
     if "neck" not in tracks and "lumbar" not in tracks and len(shoulders) == 2 and "pelvis" in tracks:
@@ -120,6 +130,9 @@ def body_from_keypoints(keypoints: Sequence[Keypoints], height: float | None = N
     updates |= _foot(tracks, dims)
     dims = replace(dims, **updates)
     if height is None:
+        if not 0.5 <= dims.height <= 2.5:
+            raise ConfigError(f"the keypoints' 3D measures the subject {dims.height:.2f} m tall, not a person's "
+                              "0.5-2.5 m: give the subject's height")
         return dims
     if not (np.isfinite(height) and 0.5 <= height <= 2.5):
         raise ConfigError(f"subject height must be between 0.5 and 2.5 m, got {height}")
@@ -212,7 +225,7 @@ def _observe(character: Character, intrinsics: Intrinsics, keypoints: Sequence[K
     T_camera_world = invert_transform(provisional)
     feet, com, resting_rows = [], [], []
     resting = _resting_contacts(keypoints, fps, config.min_confidence if config else FitConfig().min_confidence)
-    for k, still in zip(keypoints, resting):
+    for k, still in zip(keypoints, resting, strict=True):
         pose = fitter.process(k)
         if pose.valid:
             feet.append(character.contact_points(pose.q))

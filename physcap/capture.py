@@ -256,13 +256,14 @@ def _load_intrinsics(options: CaptureOptions, size: tuple[int, int], recorded: I
     return Intrinsics.default(width, height), "default (focal length = the longer image side)", True
 
 
-def _scene(warmup: list[_Item], intrinsics: Intrinsics, guessed: bool, camera_source: str
+def _scene(warmup: list[_Item], intrinsics: Intrinsics, guessed: bool, camera_source: str, floor: str | FloatArray
            ) -> tuple[SceneVertical | None, Intrinsics, str, bool]:
     """The scene's vertical edges in the first image with the subject (none for recorded
-    keypoints) and, when the intrinsics are the default guess, the focal length they give.
-    Returns the vertical, the intrinsics to use, their source and whether they are a guess."""
+    keypoints), when the floor is to be estimated or the intrinsics are the default guess, and
+    in that case the focal length they give. Returns the vertical, the intrinsics to use, their
+    source and whether they are a guess."""
     item = next((item for item in warmup if item[0] is not None and has_person(item[1])), None)
-    if item is None:
+    if item is None or not (guessed or (isinstance(floor, str) and floor == "estimate")):
         return None, intrinsics, camera_source, guessed
     frame, keypoints = item[0], item[1]
     vertical, focal = scene_geometry(frame.image, intrinsics, [keypoints.image_xy[keypoints.confidence > 0.0]],
@@ -387,7 +388,8 @@ def capture(spec: str, options: CaptureOptions, on_frame: Callable[[int, int | N
         setup_started = time.perf_counter()
         intrinsics, camera_source, camera_guessed = _load_intrinsics(options, inputs.size, inputs.recorded_intrinsics)
         floor = _floor_spec(options.floor)
-        vertical, intrinsics, camera_source, camera_guessed = _scene(warmup, intrinsics, camera_guessed, camera_source)
+        vertical, intrinsics, camera_source, camera_guessed = _scene(warmup, intrinsics, camera_guessed, camera_source,
+                                                                     floor)
         calibration = calibrate([item[1] for item in warmup if has_person(item[1])], intrinsics, inputs.fps,
                                 options.height, floor, mass=options.mass, scene=vertical)
         character = calibration.character

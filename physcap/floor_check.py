@@ -36,12 +36,12 @@ from .contact_data import (
     FPS_CHOICES,
     IMAGE_SIZES,
     INPUT_POINTS,
-    rolled_camera_rotation,
-    smooth_noise,
     clip_category,
     detector_noise,
     read_descriptions,
     resample,
+    rolled_camera_rotation,
+    smooth_noise,
     valid_span,
 )
 from .conventions import MEDIAPIPE_33
@@ -153,6 +153,8 @@ class DetectorErrorModel:
                    hip_error_share=0.0)
 
 
+MEASURED_ERRORS = DetectorErrorModel()
+
 # The four measured views never exaggerated depth (k 0.53-0.94); the lower limit keeps a draw
 # from the normal's tail from flattening the body into a sheet.
 DEPTH_SCALE_LIMITS = (0.4, 1.0)
@@ -258,7 +260,7 @@ def detector_3d(rng: np.random.Generator, relative: FloatArray, fps: float, mode
 
 
 def synthetic_view(points: MocapPoints, rng: np.random.Generator,
-                   model: DetectorErrorModel = DetectorErrorModel(), ranges: CameraRanges = RANDOM_CAMERA,
+                   model: DetectorErrorModel = MEASURED_ERRORS, ranges: CameraRanges = RANDOM_CAMERA,
                    fps: float | None = None) -> SyntheticView:
     """A random camera's Stage-I-like view of the first ``calibration_frames`` frames from a
     random start in the clip (at ``fps``, or a random capture rate)."""
@@ -445,7 +447,7 @@ class FloorCheck:
 
 
 def check_floor(mocap_dir: Path, views_per_clip: int = 2, seed: int = 0, clips: Sequence[str] | None = None,
-                jobs: int = 1, model: DetectorErrorModel = DetectorErrorModel(),
+                jobs: int = 1, model: DetectorErrorModel = MEASURED_ERRORS,
                 ranges: CameraRanges = RANDOM_CAMERA, default_intrinsics: bool = False) -> FloorCheck:
     """Judge ``calibrate``'s floor on ``views_per_clip`` random views of every BVH clip in
     ``mocap_dir`` (or of the named ``clips``), ``jobs`` clips at a time in processes.

@@ -127,7 +127,7 @@ def read_trc(path: Path) -> tuple[tuple[str, ...], FloatArray, float]:
         raise FormatError(f"cannot read {path}: {exc.strerror}") from exc
     if len(lines) < 6:
         raise FormatError(f"{path}: too short for a .trc file (a 5-line header, then data)")
-    header = dict(zip(lines[1].split("\t"), lines[2].split("\t")))
+    header = dict(zip(lines[1].split("\t"), lines[2].split("\t"), strict=False))  # trailing tabs vary
     try:
         rate = float(header["DataRate"])
     except (KeyError, ValueError) as exc:

@@ -4,6 +4,8 @@ and the subject's size from the detector's 3D."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from shared_paths import CMU
@@ -11,6 +13,7 @@ from shared_paths import CMU
 from physcap.calibration import MAX_SCENE_BODY_ANGLE_DEG, calibrate
 from physcap.camera import Intrinsics
 from physcap.contact_data import rolled_camera_rotation
+from physcap.errors import ConfigError
 from physcap.mocap import MocapPoints, keypoints_from_mocap, load_points
 from physcap.scene import SceneVertical
 
@@ -88,3 +91,13 @@ def test_without_a_height_the_body_keeps_the_detectors_metric_size() -> None:
     assert measured.thigh == pytest.approx(np.mean(thighs), rel=0.01)
     assert given.height == pytest.approx(1.9)
     assert given.thigh == pytest.approx(measured.thigh * 1.9 / measured.height)
+
+
+def test_keypoints_whose_3d_is_not_a_persons_size_ask_for_the_height() -> None:
+    mocap = load_points(CMU / "14_37.bvh")
+    T = rolled_camera(np.median(mocap.track("pelvis"), axis=0), roll_deg=0.0, pitch_deg=10.0)
+    keypoints, _ = seen("14_37", T)
+    in_millimetres = [replace(k, positions=1000.0 * k.positions) for k in keypoints]
+    with pytest.raises(ConfigError, match="height"):
+        calibrate(in_millimetres, CAMERA, FPS)
+    assert calibrate(in_millimetres, CAMERA, FPS, height=1.7).character.dims.height == pytest.approx(1.7)
