@@ -426,19 +426,16 @@ class PhysicsOptimiser:
             self._q, self._q_kin_prev = q_kin.copy(), q_kin.copy()
         given = rates is not None and pose.valid
         if given:
-            rates = (np.array(rates[0]), np.array(rates[1]))
+            qdot_kin, qddot_kin = (np.array(rate) for rate in rates)
             if other_branch:
-                rates[0][4], rates[1][4] = -rates[0][4], -rates[1][4]
-            qdot_kin, qddot_kin = rates
+                qdot_kin[4], qddot_kin[4] = -qdot_kin[4], -qddot_kin[4]
+            self._qdot_kin_smooth = qdot_kin.copy()  # what predicts the frames Stage I drops
         else:
             qdot_kin = (q_kin - self._q_kin_prev) * self.fps
-        if self.report.frames == 2 or (first and given):
-            self._qdot = qdot_kin.copy()
-            self._qdot_kin_prev = qdot_kin
-            self._qdot_kin_smooth = qdot_kin.copy()
-        if given:
-            self._qdot_kin_smooth = qdot_kin.copy()
-        else:
+            if self.report.frames == 2:
+                self._qdot = qdot_kin.copy()
+                self._qdot_kin_prev = qdot_kin
+                self._qdot_kin_smooth = qdot_kin.copy()
             smooth = self._qdot_kin_smooth + self.config.velocity_smoothing * (qdot_kin - self._qdot_kin_smooth)
             qddot_kin = self.config.kinematic_acceleration_gain * ((smooth - self._qdot_kin_smooth) * self.fps)
             self._qdot_kin_smooth = smooth
@@ -451,14 +448,7 @@ class PhysicsOptimiser:
             self._q_kin_prev, self._qdot_kin_prev, self._qddot_kin_prev = q_kin, qdot_kin, qddot_kin
             return PhysicsPose(pose.t, q_kin, qdot_kin, np.zeros(_N_CONTACTS, bool), np.zeros((_N_CONTACTS, 3)),
                                np.zeros(6), "ok")
-        steps = np.arange(self.n_steps)[:, None] / self.n_steps
-        if given:
-            # Known rates at both frames' times: each step's targets at its own time, the velocity
-            # half a step back (above); so a smooth reference is tracked without lag.
-            velocities = self._qdot_kin_prev + (steps - 0.5 / self.n_steps) * (qdot_kin - self._qdot_kin_prev)
-            accelerations = self._qddot_kin_prev + steps * (qddot_kin - self._qddot_kin_prev)
-        else:  # the interval's mean velocity and the smoothed velocity's change, for every step
-            velocities, accelerations = np.tile(qdot_kin, (self.n_steps, 1)), np.tile(qddot_kin, (self.n_steps, 1))
+        velocities, accelerations = self._step_targets(qdot_kin, qddot_kin, given)
         try:
             result = self._simulate(q_kin, velocities, accelerations, held)
         except SolverError as error:
@@ -466,6 +456,18 @@ class PhysicsOptimiser:
         self._q_kin_prev, self._qdot_kin_prev, self._qddot_kin_prev = q_kin, qdot_kin, qddot_kin
         q, qdot, used, forces, wrench, status = result
         return PhysicsPose(pose.t, q, qdot, used, forces, wrench, status)
+
+    def _step_targets(self, qdot_kin: FloatArray, qddot_kin: FloatArray, given: bool) -> tuple[FloatArray, FloatArray]:
+        """Each step's velocity target and acceleration fed forward, (n, 43) each. Given rates
+        are this frame's, the last frame's are known too: each step's targets at its own time,
+        the velocity half a step back (semi-implicit Euler's velocities lie half a step before
+        its positions), so a smooth reference is tracked without lag. Estimated ones are the
+        interval's mean velocity and the smoothed velocity's change, the same for every step."""
+        if not given:
+            return np.tile(qdot_kin, (self.n_steps, 1)), np.tile(qddot_kin, (self.n_steps, 1))
+        steps = np.arange(self.n_steps)[:, None] / self.n_steps
+        velocities = self._qdot_kin_prev + (steps - 0.5 / self.n_steps) * (qdot_kin - self._qdot_kin_prev)
+        return velocities, self._qddot_kin_prev + steps * (qddot_kin - self._qddot_kin_prev)
 
     def _update_anchors(self, q_kin: FloatArray, flags: NDArray[np.bool_]) -> NDArray[np.bool_]:
         """The points held this frame (flagged, and near their kinematic position or its line of
