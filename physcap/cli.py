@@ -683,11 +683,14 @@ def eval_footage(
         ),
     ] = ",".join(("default", "intrinsics", "calibrated")),
     json_output: Annotated[bool, typer.Option("--json", help="Print the results as JSON only.")] = False,
+    config: SettingsFile = None,
+    assignments: SettingAssignments = None,
 ) -> None:
     """Capture each view of a calibrated take in turn and score it against the take's 3D truth."""
     import json
 
     from .footage_eval import SETTINGS, evaluate_take, format_results
+    from .settings import load_settings
 
     try:
         chosen = tuple(s for s in settings.split(",") if s)
@@ -695,7 +698,10 @@ def eval_footage(
         if unknown or not chosen:
             raise ConfigError(f"--settings: expected some of {', '.join(SETTINGS)}, got {settings!r}")
         view_names = None if views is None else tuple(v for v in views.split(",") if v)
-        results = evaluate_take(take, chosen, view_names, log=None if json_output else typer.echo)
+        stages = load_settings(config, assignments or ())
+        results = evaluate_take(
+            take, chosen, view_names, log=None if json_output else typer.echo, stages=stages
+        )
     except PhyscapError as error:
         raise fail(error) from error
     typer.echo(json.dumps(results, indent=1) if json_output else format_results(results))

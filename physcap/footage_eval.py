@@ -42,6 +42,7 @@ from .conventions import MEDIAPIPE_33
 from .detect import MediaPipePose
 from .footage import CalibratedCamera, Take, load_take
 from .metrics import joint_errors, lag, procrustes_align
+from .settings import Settings
 from .sources import open_source
 
 FloatArray = NDArray[np.float64]
@@ -100,8 +101,11 @@ def _write_json(path: Path, value: object) -> Path:
     return path
 
 
-def capture_view(take: Take, view: ViewInput, setting: str, folder: Path) -> CaptureResult:
-    """Capture one view in one of ``SETTINGS``, with the default options otherwise."""
+def capture_view(
+    take: Take, view: ViewInput, setting: str, folder: Path, stages: Settings | None = None
+) -> CaptureResult:
+    """Capture one view in one of ``SETTINGS``, with the default options otherwise and the
+    stages' ``stages`` (the defaults when None)."""
     camera = take.cameras[view.name]
     K = camera.matrix
     intrinsics = (
@@ -118,7 +122,10 @@ def capture_view(take: Take, view: ViewInput, setting: str, folder: Path) -> Cap
         else _write_json(folder / f"{view.name}-floor.json", camera.T_lab_camera.tolist())
     )
     options = CaptureOptions(
-        report=folder / f"{view.name}-{setting}-report.json", intrinsics=intrinsics, floor=floor
+        report=folder / f"{view.name}-{setting}-report.json",
+        intrinsics=intrinsics,
+        floor=floor,
+        settings=Settings() if stages is None else stages,
     )
     return capture(str(view.video), options)
 
@@ -239,8 +246,10 @@ def evaluate_take(
     settings: tuple[str, ...] = SETTINGS,
     views: tuple[str, ...] | None = None,
     log: Callable[[str], None] | None = None,
+    stages: Settings | None = None,
 ) -> dict[str, object]:
-    """Every view of the take at ``folder`` captured in every setting and scored."""
+    """Every view of the take at ``folder`` captured in every setting and scored, with the
+    stages' ``stages`` (``--config``, ``--set``; the defaults when None)."""
     take = load_take(folder)
     unknown = sorted(set(views or ()) - take.cameras.keys())
     if unknown:
@@ -260,9 +269,15 @@ def evaluate_take(
                 if log is not None:
                     log(f"capturing {view.name} ({setting})")
                 results[view.name][setting] = score_capture(
-                    take, view, capture_view(take, view, setting, Path(scratch))
+                    take, view, capture_view(take, view, setting, Path(scratch), stages)
                 )
-    return {"take": str(folder), "fps": take.fps, "frames": int(take.truth.shape[0]), "views": results}
+    return {
+        "take": str(folder),
+        "fps": take.fps,
+        "frames": int(take.truth.shape[0]),
+        "settings": (Settings() if stages is None else stages).changed(),
+        "views": results,
+    }
 
 
 def targets(results: dict[str, object]) -> list[tuple[str, str, bool]]:
@@ -357,7 +372,19 @@ def targets(results: dict[str, object]) -> list[tuple[str, str, bool]]:
 
 def format_results(results: dict[str, object]) -> str:
     """A table per view: each setting's floor and subject, and each pose's metrics; then the checks."""
-    lines = []
+    changed = results.get("settings") or {}
+    lines = (
+        [
+            "settings changed: "
+            + "; ".join(
+                f"{section}.{name}={value}"
+                for section, diff in changed.items()
+                for name, value in diff.items()
+            )
+        ]
+        if changed
+        else []
+    )
     for view, settings in results["views"].items():
         lines.append(f"{view} as the input")
         for setting, scores in settings.items():

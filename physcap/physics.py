@@ -97,6 +97,19 @@ class PhysicsConfig:
     # line of sight through Stage I's point, however far along it, since a monocular Stage I
     # errs along its lines of sight and a point moved along one keeps its place in the image.
     sight_angle: float = 0.04
+    # Given the camera's position, a planted foot off the floor is brought to it by moving the
+    # whole body by the likeliest offset of Stage I's root: Stage I's root errs along its line of
+    # sight with this standard deviation, a share of the distance (monocular depth follows the
+    # detection's size), and across it by floor_height_error m (the floor's height and tilt, the
+    # image). A floor conflict then moves the body in depth, where the camera cannot see it, not
+    # off its image; seen along a grazing line of sight it stays mostly vertical. 0: vertical only.
+    sight_depth_error: float = 0.05
+    floor_height_error: float = 0.03
+    # s: the offset follows each frame's conflict with this time constant; conflicts are judged
+    # against their running mean over floor_conflict_time s, beyond sight_conflict_band m.
+    sight_correction_time: float = 0.1
+    floor_conflict_time: float = 2.0
+    sight_conflict_band: float = 0.03
     step: float = 0.01  # phi at 25 fps, s; at other rates n = round(1 / (fps * step)) steps of 1 / (fps * n)
     # Eq. 5's feed-forward qddot_kin: this gain times the change of the input velocity,
     # exponentially smoothed with each frame weighing velocity_smoothing (the raw causal
@@ -146,6 +159,9 @@ class PhysicsConfig:
             "velocity_smoothing",
             "anchor_frames",
             "ankle_acceleration_share",
+            "floor_height_error",
+            "sight_correction_time",
+            "floor_conflict_time",
         ):
             if getattr(self, name) <= 0.0:
                 raise ConfigError(f"physics setting {name} must be positive, got {getattr(self, name)}")
@@ -337,6 +353,8 @@ class PhysicsOptimiser:
         )  # the points' last kinematic positions
         self._planted_frames = np.zeros(_N_CONTACTS)  # frames each point has been flagged, 0 if not
         self._demand: FloatArray | None = None  # Eq. 7's low-passed root wrench demand, N and N m
+        self._sight_rise = 0.0  # m, how far the root's offset along its line of sight lifts planted feet
+        self._floor_conflict: float | None = None  # m, planted points under the floor, running mean
         self.report = PhysicsReport()
 
     # -- per frame ------------------------------------------------------------------------------
@@ -368,9 +386,9 @@ class PhysicsOptimiser:
             abs(_wrap(q_kin[4] - pose.q[4])) > 1e-6
         )  # (y + pi, pi - p, r + pi): the pitch runs backwards
         self._q_raw_prev = q_kin
-        q_kin = self._correct_pose(q_kin, contacts)
+        q_kin = self._on_floor(self._correct_pose(q_kin, contacts), contacts.contacts)
         if first:  # the state starts at the first pose; its velocity is known one frame later
-            self._q, self._q_kin_prev = q_kin.copy(), q_kin.copy()
+            self._q, self._q_kin_prev = self._out_of_floor(q_kin), q_kin.copy()
         given = rates is not None and pose.valid
         if given:
             qdot_kin, qddot_kin = (np.array(rate) for rate in rates)
@@ -399,7 +417,7 @@ class PhysicsOptimiser:
             self._q_kin_prev, self._qdot_kin_prev, self._qddot_kin_prev = q_kin, qdot_kin, qddot_kin
             return PhysicsPose(
                 pose.t,
-                q_kin,
+                self._q.copy(),
                 qdot_kin,
                 np.zeros(_N_CONTACTS, bool),
                 np.zeros((_N_CONTACTS, 3)),
@@ -463,6 +481,13 @@ class PhysicsOptimiser:
         sight /= distance[:, None]
         return np.linalg.norm(np.cross(simulated - self._camera, sight), axis=1) < cfg.sight_angle * distance
 
+    def _out_of_floor(self, q: FloatArray) -> FloatArray:
+        """``q`` raised until no contact point is under the floor: a state started in the floor
+        would leave it at the contact constraint's speed (its whole depth in one step) and fly."""
+        lifted = q.copy()
+        lifted[2] += max(0.0, -float(self.character.contact_points(q)[:, 2].min()))
+        return lifted
+
     def _fall_back(self, q_kin: FloatArray, qdot_kin: FloatArray, reason: str, t: float) -> tuple:
         """Use the kinematic pose for this frame: log the first time per reason, count it."""
         self.report.fallbacks[reason] += 1
@@ -474,7 +499,7 @@ class PhysicsOptimiser:
                 t,
                 reason,
             )
-        self._q, self._qdot = q_kin.copy(), qdot_kin.copy()
+        self._q, self._qdot = self._out_of_floor(q_kin), qdot_kin.copy()
         return (
             q_kin,
             qdot_kin,
@@ -666,6 +691,50 @@ class PhysicsOptimiser:
         return qddot_free + Y @ (P @ (v - v_free))
 
     # -- pose correction ------------------------------------------------------------------------
+
+    def _on_floor(self, q_kin: FloatArray, flags: NDArray[np.bool_]) -> FloatArray:
+        """``q_kin`` moved along its root's line of sight where a planted point sinks into the floor.
+
+        A floor conflict that persists is the floor's error (its height or tilt): that part is
+        left to the contacts. One that changes is Stage I's depth drifting along its line of
+        sight, and lowers or raises the feet with it: the lowest planted point's depth under
+        the floor beyond its running mean (over ``floor_conflict_time``) and beyond
+        ``sight_conflict_band`` (Stage I's noise) is taken out by moving the whole body by the
+        likeliest offset of its root that lifts the point by as much. Stage I's root errs along
+        its line of sight with a standard deviation of ``sight_depth_error`` times the distance,
+        across it ``floor_height_error``; with that covariance C, a lift r costs least with the
+        offset d = r C e_z / C_zz. The lift follows at ``sight_correction_time`` and fades at
+        that rate while no point is planted. Stage I's first frames converge and are left out
+        (as in ``_within_release``).
+        """
+        cfg = self.config
+        if self._camera is None or cfg.sight_depth_error == 0.0:
+            return q_kin
+        rate = min(1.0, 1.0 / (self.fps * cfg.sight_correction_time))
+        target = 0.0
+        if self.report.frames > cfg.anchor_frames:
+            points = self.character.contact_points(q_kin)
+            planted = flags & (points[:, 2] < cfg.contact_height)
+            if planted.any():
+                under = -float(points[planted, 2].min())
+                if self._floor_conflict is None:
+                    self._floor_conflict = under
+                self._floor_conflict += min(1.0, 1.0 / (self.fps * cfg.floor_conflict_time)) * (
+                    under - self._floor_conflict
+                )
+                target = max(0.0, under - self._floor_conflict - cfg.sight_conflict_band)
+        self._sight_rise += rate * (target - self._sight_rise)
+        if self._sight_rise < 1e-4:
+            return q_kin
+        sight = q_kin[:3] - self._camera
+        distance = float(np.linalg.norm(sight))
+        sight /= distance
+        along, across = (cfg.sight_depth_error * distance) ** 2, cfg.floor_height_error**2
+        covariance_z = (along - across) * sight[2] * sight
+        covariance_z[2] += across
+        q = q_kin.copy()
+        q[:3] += self._sight_rise * covariance_z / covariance_z[2]
+        return q
 
     def _correct_pose(self, q_kin: FloatArray, contacts: ContactState) -> FloatArray:
         """Step 1: turn a stationary, unbalanced pose upright, then straighten its legs.

@@ -16,6 +16,7 @@ from shared_paths import DATA
 from physcap.errors import ConfigError, FormatError
 from physcap.footage import TRC_TO_LAB, load_take
 from physcap.footage_eval import POINTS, evaluate_take, score_pose
+from physcap.settings import load_settings
 
 # Every test here takes seconds (captures, subprocesses, servers): left out of make test-fast.
 pytestmark = pytest.mark.slow
@@ -108,3 +109,33 @@ def test_the_command_refuses_unknown_settings() -> None:
         text=True,
     )
     assert result.returncode == 2 and "--settings" in result.stderr
+
+
+def test_stage_settings_change_stage_three_only_and_are_reported(take) -> None:
+    stages = load_settings(assignments=["physics.sight_depth_error=0"])
+    changed = evaluate_take(TAKE, ("calibrated",), ("cam02",), stages=stages)
+    default = evaluate_take(TAKE, ("calibrated",), ("cam02",))
+    assert changed["settings"] == {"physics": {"sight_depth_error": 0.0}} and default["settings"] == {}
+    ours, theirs = (r["views"]["cam02"]["calibrated"]["poses"] for r in (changed, default))
+    assert ours["stage1"] == theirs["stage1"]
+    assert ours["final"]["global_mpjpe_mm"] != theirs["final"]["global_mpjpe_mm"]
+
+
+def test_the_command_refuses_a_misspelt_stage_setting_before_any_work() -> None:
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "physcap",
+            "eval",
+            "footage",
+            str(TAKE),
+            "--set",
+            "physics.sight_depth_eror=0",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 2 and "did you mean 'sight_depth_error'" in result.stderr
+    assert "detecting" not in result.stdout

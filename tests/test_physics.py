@@ -55,6 +55,8 @@ def test_bad_settings_are_refused(character: Character) -> None:
         PhysicsConfig(step=0.0)
     with pytest.raises(ConfigError, match="sight_angle"):
         PhysicsConfig(sight_angle=-0.1)
+    with pytest.raises(ConfigError, match="floor_height_error must be positive"):
+        PhysicsConfig(floor_height_error=0.0)
     with pytest.raises(ConfigError, match="frame rate"):
         PhysicsOptimiser(character, 0.0)
 
@@ -299,6 +301,67 @@ def test_feet_below_the_floor_are_brought_back_up(character: Character) -> None:
     assert depth[0] < 1e-3  # within the PNP tolerance after the first frame
     assert depth[-1] < 1e-4
     assert all(o.status == "ok" for o in out)
+
+
+def test_a_first_pose_in_the_floor_does_not_launch_the_body(character: Character) -> None:
+    # A recorded input (its rates given, here standing still) that stands 0.1 m into the floor:
+    # a state started there left the floor at the contact constraint's speed (its whole depth
+    # in one step) and flew (a real video, cam02: 0.13 m over the input).
+    q0 = on_floor(character, character.neutral_q())
+    sunk = q0.copy()
+    sunk[2] -= 0.1
+    optimiser = PhysicsOptimiser(character, 25.0)
+    still = (np.zeros(43), np.zeros(43))
+    out = [optimiser.process(pose(f / 25.0, sunk), MOVING_CONTACT, still) for f in range(15)]
+    assert all(o.status == "ok" for o in out)
+    assert max(o.q[2] for o in out) < q0[2] + 0.01
+    assert all(-character.contact_points(o.q)[:, 2].min() < 1e-3 for o in out)
+
+
+def across_sight(camera: np.ndarray, reference: np.ndarray, point: np.ndarray) -> float:
+    """How far ``point`` lies from the line of sight through ``reference``, m."""
+    sight = (reference - camera) / np.linalg.norm(reference - camera)
+    return float(np.linalg.norm(np.cross(point - camera, sight)))
+
+
+def test_a_depth_drift_into_the_floor_is_undone_along_the_line_of_sight(character: Character) -> None:
+    # A camera 4 m away, 1.6 m up (the lab take's cam02). After a second on the floor, Stage I's
+    # whole body drifts 0.8 m away along the root's line of sight within 0.4 s, as a monocular
+    # depth does (cam02: 0.3-0.5 m too far), so its feet sink 0.13 m into the floor. Without
+    # the correction Stage III keeps the feet up by bending the body; with it, the body comes
+    # back towards the camera along the line of sight, in the input's pose.
+    camera = np.array([-4.0, 0.0, 1.6])
+    q0 = on_floor(character, character.neutral_q())
+    sight = (q0[:3] - camera) / np.linalg.norm(q0[:3] - camera)
+    drift = np.clip((np.arange(60) - 25) / 10.0, 0.0, 1.0) * 0.8
+    qs = [q0 + np.r_[d * sight, np.zeros(40)] for d in drift]
+    assert -character.contact_points(qs[-1])[:, 2].min() > 0.12
+    final = {}
+    for depth_error in (0.0, PhysicsConfig().sight_depth_error):
+        config = PhysicsConfig(sight_depth_error=depth_error)
+        out = run(PhysicsOptimiser(character, 25.0, config, camera_position=camera), qs, MOVING_CONTACT)
+        assert all(o.status == "ok" for o in out)
+        assert -character.contact_points(out[-1].q)[:, 2].min() < 1e-3
+        final[depth_error] = out[-1].q
+    bent, along = final[0.0], final[PhysicsConfig().sight_depth_error]
+    distance = {key: np.linalg.norm(q[:3] - camera) for key, q in (("bent", bent), ("along", along))}
+    assert distance["along"] < distance["bent"] - 0.1
+    # Across the line of sight it moves by no more than Stage I's error there may be.
+    assert across_sight(camera, qs[-1][:3], along[:3]) < 2.0 * PhysicsConfig().floor_height_error
+    joints = {key: np.abs(q[6:] - qs[-1][6:]).max() for key, q in (("bent", bent), ("along", along))}
+    assert joints["along"] < 0.75 * joints["bent"]
+
+
+def test_a_floor_that_is_off_all_along_is_left_to_the_contacts(character: Character) -> None:
+    # The input stands 5 cm into the floor from the start: the floor's height is wrong, not
+    # Stage I's depth. The body is lifted, not moved in depth.
+    camera = np.array([-4.0, 0.0, 1.6])
+    q_sunk = on_floor(character, character.neutral_q())
+    q_sunk[2] -= 0.05
+    out = run(PhysicsOptimiser(character, 25.0, camera_position=camera), [q_sunk] * 60, MOVING_CONTACT)
+    assert all(o.status == "ok" for o in out)
+    assert abs(out[-1].q[0] - q_sunk[0]) < 0.01
+    assert -character.contact_points(out[-1].q)[:, 2].min() < 1e-3
 
 
 def test_failed_qp_falls_back_to_the_kinematic_pose_logged_once(
