@@ -102,8 +102,10 @@ class PhysicsConfig:
     # sight with this standard deviation, a share of the distance (monocular depth follows the
     # detection's size), and across it by floor_height_error m (the floor's height and tilt, the
     # image). A floor conflict then moves the body in depth, where the camera cannot see it, not
-    # off its image; seen along a grazing line of sight it stays mostly vertical. 0: vertical only.
-    sight_depth_error: float = 0.05
+    # off its image; seen along a grazing line of sight it stays mostly vertical. 0 (the default):
+    # vertical only, since 0.05 helped the real lab take but cost held-out bench clips up to 1.32
+    # of their MPJPE (docs/physics-tuning.md).
+    sight_depth_error: float = 0.0
     floor_height_error: float = 0.03
     # s: the offset follows each frame's conflict with this time constant; conflicts are judged
     # against their running mean over floor_conflict_time s, beyond sight_conflict_band m.

@@ -112,10 +112,10 @@ def test_the_command_refuses_unknown_settings() -> None:
 
 
 def test_stage_settings_change_stage_three_only_and_are_reported(take) -> None:
-    stages = load_settings(assignments=["physics.sight_depth_error=0"])
+    stages = load_settings(assignments=["physics.sight_depth_error=0.05"])
     changed = evaluate_take(TAKE, ("calibrated",), ("cam02",), stages=stages)
     default = evaluate_take(TAKE, ("calibrated",), ("cam02",))
-    assert changed["settings"] == {"physics": {"sight_depth_error": 0.0}} and default["settings"] == {}
+    assert changed["settings"] == {"physics": {"sight_depth_error": 0.05}} and default["settings"] == {}
     ours, theirs = (r["views"]["cam02"]["calibrated"]["poses"] for r in (changed, default))
     assert ours["stage1"] == theirs["stage1"]
     assert ours["final"]["global_mpjpe_mm"] != theirs["final"]["global_mpjpe_mm"]

@@ -318,6 +318,9 @@ def test_a_first_pose_in_the_floor_does_not_launch_the_body(character: Character
     assert all(-character.contact_points(o.q)[:, 2].min() < 1e-3 for o in out)
 
 
+DEPTH_ERROR = 0.05  # sight_depth_error as tried on the lab take (off by default)
+
+
 def across_sight(camera: np.ndarray, reference: np.ndarray, point: np.ndarray) -> float:
     """How far ``point`` lies from the line of sight through ``reference``, m."""
     sight = (reference - camera) / np.linalg.norm(reference - camera)
@@ -337,13 +340,13 @@ def test_a_depth_drift_into_the_floor_is_undone_along_the_line_of_sight(characte
     qs = [q0 + np.r_[d * sight, np.zeros(40)] for d in drift]
     assert -character.contact_points(qs[-1])[:, 2].min() > 0.12
     final = {}
-    for depth_error in (0.0, PhysicsConfig().sight_depth_error):
+    for depth_error in (0.0, DEPTH_ERROR):
         config = PhysicsConfig(sight_depth_error=depth_error)
         out = run(PhysicsOptimiser(character, 25.0, config, camera_position=camera), qs, MOVING_CONTACT)
         assert all(o.status == "ok" for o in out)
         assert -character.contact_points(out[-1].q)[:, 2].min() < 1e-3
         final[depth_error] = out[-1].q
-    bent, along = final[0.0], final[PhysicsConfig().sight_depth_error]
+    bent, along = final[0.0], final[DEPTH_ERROR]
     distance = {key: np.linalg.norm(q[:3] - camera) for key, q in (("bent", bent), ("along", along))}
     assert distance["along"] < distance["bent"] - 0.1
     # Across the line of sight it moves by no more than Stage I's error there may be.
@@ -358,7 +361,10 @@ def test_a_floor_that_is_off_all_along_is_left_to_the_contacts(character: Charac
     camera = np.array([-4.0, 0.0, 1.6])
     q_sunk = on_floor(character, character.neutral_q())
     q_sunk[2] -= 0.05
-    out = run(PhysicsOptimiser(character, 25.0, camera_position=camera), [q_sunk] * 60, MOVING_CONTACT)
+    config = PhysicsConfig(sight_depth_error=DEPTH_ERROR)
+    out = run(
+        PhysicsOptimiser(character, 25.0, config, camera_position=camera), [q_sunk] * 60, MOVING_CONTACT
+    )
     assert all(o.status == "ok" for o in out)
     assert abs(out[-1].q[0] - q_sunk[0]) < 0.01
     assert -character.contact_points(out[-1].q)[:, 2].min() < 1e-3
