@@ -148,6 +148,9 @@ class PhysicsConfig:
     correction_rate: float = 0.1  # each correction step adds this share of the remaining angle
     upright_tolerance_deg: float = 3.0  # below this spine tilt, knees and hips are straightened instead
     max_root_deviation: float = 1.0  # m from the kinematic root: beyond it the state has diverged
+    # m: a first pose at most this far into the floor starts on it (Stage I's cold start is off
+    # by centimetres: 0.10 m on the lab take's cam02); deeper, the floor is wrong, not the pose.
+    max_start_depth: float = 0.25
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
@@ -484,10 +487,14 @@ class PhysicsOptimiser:
         return np.linalg.norm(np.cross(simulated - self._camera, sight), axis=1) < cfg.sight_angle * distance
 
     def _out_of_floor(self, q: FloatArray) -> FloatArray:
-        """``q`` raised until no contact point is under the floor: a state started in the floor
-        would leave it at the contact constraint's speed (its whole depth in one step) and fly."""
+        """``q`` raised until no contact point is under the floor, when it is in it by at most
+        ``max_start_depth``: a state started in the floor would leave it at the contact
+        constraint's speed (its whole depth in one step) and fly. Deeper, the floor is what is
+        wrong (a step down the support has not followed yet), and the state starts as it is."""
+        depth = -float(self.character.contact_points(q)[:, 2].min())
         lifted = q.copy()
-        lifted[2] += max(0.0, -float(self.character.contact_points(q)[:, 2].min()))
+        if 0.0 < depth <= self.config.max_start_depth:
+            lifted[2] += depth
         return lifted
 
     def _fall_back(self, q_kin: FloatArray, qdot_kin: FloatArray, reason: str, t: float) -> tuple:
@@ -501,7 +508,7 @@ class PhysicsOptimiser:
                 t,
                 reason,
             )
-        self._q, self._qdot = self._out_of_floor(q_kin), qdot_kin.copy()
+        self._q, self._qdot = q_kin.copy(), qdot_kin.copy()
         return (
             q_kin,
             qdot_kin,
