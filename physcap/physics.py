@@ -97,7 +97,7 @@ class PhysicsConfig:
     # line of sight through Stage I's point, however far along it, since a monocular Stage I
     # errs along its lines of sight and a point moved along one keeps its place in the image.
     sight_angle: float = 0.04
-    # Given the camera's position, a planted foot off the floor is brought to it by moving the
+    # Given the camera's position, a planted foot sinking into the floor is lifted by moving the
     # whole body by the likeliest offset of Stage I's root: Stage I's root errs along its line of
     # sight with this standard deviation, a share of the distance (monocular depth follows the
     # detection's size), and across it by floor_height_error m (the floor's height and tilt, the
