@@ -250,6 +250,7 @@ def evaluate_take(
 ) -> dict[str, object]:
     """Every view of the take at ``folder`` captured in every setting and scored, with the
     stages' ``stages`` (``--config``, ``--set``; the defaults when None)."""
+    stages = Settings() if stages is None else stages
     take = load_take(folder)
     unknown = sorted(set(views or ()) - take.cameras.keys())
     if unknown:
@@ -275,7 +276,7 @@ def evaluate_take(
         "take": str(folder),
         "fps": take.fps,
         "frames": int(take.truth.shape[0]),
-        "settings": (Settings() if stages is None else stages).changed(),
+        "settings": stages.changed(),
         "views": results,
     }
 
