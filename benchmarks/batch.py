@@ -25,9 +25,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # this checkout's physcap, whatever is installed
 
+from physcap.retarget.reference import reference_rig  # noqa: E402
+from physcap.retarget.rig import description_from_rig  # noqa: E402
+
 from physcap.batch import BatchOptions, TakeResult, run_batch, takes_from_inputs  # noqa: E402
-from retarget.reference import reference_rig  # noqa: E402
-from retarget.rig import description_from_rig  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data"
 SAMPLE = ROOT / "assets" / "samples" / "cmu_09_12_keypoints.npz"

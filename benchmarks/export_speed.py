@@ -15,8 +15,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from physcap.exporters import EXPORTERS, bvh
 
-from exporters import EXPORTERS, bvh
 from physcap.character import Character
 from physcap.mocap import CMU_METRES_PER_UNIT
 from physcap.records import Clip

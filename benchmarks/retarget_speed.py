@@ -18,18 +18,18 @@ import time
 from pathlib import Path
 
 import numpy as np
+from physcap.retarget import metrics
+from physcap.retarget.batch import Options, read_clip, retarget_files
+from physcap.retarget.mapping import PRESETS, preset, suggest_mapping
+from physcap.retarget.reference import reference_rig
+from physcap.retarget.rig import description_from_rig, load_rig, rig_from_character, rig_from_skeleton
+from physcap.retarget.solve import Retargeter, bind, floor_height
 
 from physcap.character import Character
 from physcap.ik import fit_points
 from physcap.metrics import foot_skating, non_penetration
 from physcap.mocap import CMU_METRES_PER_UNIT, points_from_clip
 from physcap.records import Clip
-from retarget import metrics
-from retarget.batch import Options, read_clip, retarget_files
-from retarget.mapping import PRESETS, preset, suggest_mapping
-from retarget.reference import reference_rig
-from retarget.rig import description_from_rig, load_rig, rig_from_character, rig_from_skeleton
-from retarget.solve import Retargeter, bind, floor_height
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "mocap"
 FEET_CLIPS = (

@@ -23,8 +23,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from physcap.exporters import bvh
 
-from exporters import bvh
 from physcap.stream.protocol import FrameMessage
 from physcap.stream.transport import Receiver, Streamer
 from physcap.stream.vmc import CMU_BONES, CMU_TPOSE, VmcMapping

@@ -27,7 +27,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
-import exporters
+from physcap import exporters
 
 from . import __version__
 from .body import DEFAULT_MASS
@@ -331,7 +331,7 @@ def _check_take(take: Take) -> None:
 
 
 def _binding(rig: RigTarget):
-    from retarget.batch import bound_rig
+    from physcap.retarget.batch import bound_rig
 
     return bound_rig(rig.path, rig.map, rig.up, rig.metres_per_unit)
 
@@ -524,7 +524,7 @@ def _capture(take: Take, folder: Path, result: TakeResult, on_frame: Callable[[i
 
 
 def _read_source(take: Take, result: TakeResult):
-    from retarget.batch import read_clip
+    from physcap.retarget.batch import read_clip
 
     clip = read_clip(take.input, up=take.source_up, metres_per_unit=take.source_units)
     result.frames, result.fps = clip.n_frames, clip.fps
@@ -532,7 +532,7 @@ def _read_source(take: Take, result: TakeResult):
 
 
 def _retarget(clip, take: Take, rig: RigTarget, folder: Path) -> None:
-    from retarget.batch import retarget_clip
+    from physcap.retarget.batch import retarget_clip
 
     moved = retarget_clip(clip, take.name, _binding(rig), take.source_map)
     for fmt in take.formats:
@@ -580,7 +580,7 @@ class LocalEngine:
 
         self.jobs = jobs
         self._context = multiprocessing.get_context("forkserver")
-        self._context.set_forkserver_preload([__name__, "physcap.capture", "retarget.batch"])
+        self._context.set_forkserver_preload([__name__, "physcap.capture", "physcap.retarget.batch"])
         unset = {key: value for key, value in WORKER_ENV.items() if key not in os.environ}
         os.environ.update(unset)
         try:

@@ -33,8 +33,8 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-import exporters
-from exporters import fbx
+from physcap import exporters
+from physcap.exporters import fbx
 
 from . import keypoint_file
 from .body import DEFAULT_HEIGHT, DEFAULT_MASS, BodyDimensions
@@ -923,9 +923,9 @@ def _retargeter(options: CaptureOptions, fps: float):
     """The live retargeter onto ``options.rig``, or None."""
     if options.rig is None:
         return None
-    from retarget.mapping import load_mapping
-    from retarget.rig import load_rig
-    from retarget.solve import Retargeter
+    from physcap.retarget.mapping import load_mapping
+    from physcap.retarget.rig import load_rig
+    from physcap.retarget.solve import Retargeter
 
     rig_map = load_mapping(options.rig_map) if options.rig_map else None
     return Retargeter(load_rig(options.rig), rig_map, fps=fps)

@@ -100,7 +100,7 @@ def convert(
     ] = None,
 ) -> None:
     """Convert an animation between the exporters' formats."""
-    from exporters import holds_mesh, load, save
+    from physcap.exporters import holds_mesh, load, save
 
     from .character import Character
 
@@ -132,7 +132,7 @@ def listen(
     """Receive a live pose stream, print its rate, loss and drops, and optionally record it."""
     import signal
 
-    from exporters import check_writable, save
+    from physcap.exporters import check_writable, save
 
     from .stream.transport import Receiver, Recorder, run_receiver
 
@@ -215,7 +215,7 @@ def retarget(
     ] = "unity",
 ) -> None:
     """Retarget recorded clips onto a rig, in parallel, and write them to OUT."""
-    from retarget.batch import Options, retarget_with_progress, summary
+    from physcap.retarget.batch import Options, retarget_with_progress, summary
 
     try:
         options = Options(rig, out, format, map, None, rig_up, rig_units, src_up, src_units, fbx_target)

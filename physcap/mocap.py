@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from exporters import bvh
+from physcap.exporters import bvh
 
 from .body import _HEIGHT_FRACTIONS
 from .camera import Intrinsics, invert_transform

@@ -23,9 +23,9 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+from physcap.exporters import fbx
 
-import exporters
-from exporters import fbx
+from physcap import exporters
 from physcap.errors import ConfigError, FormatError, PhyscapError
 from physcap.geometry import forward_kinematics, quat_to_matrix
 from physcap.records import Clip
@@ -96,7 +96,7 @@ def read_clip(path: Path, *, up: str = "auto", metres_per_unit: float = 0.01) ->
     its units) or from any file ``exporters.load`` reads."""
     path = Path(path)
     if path.suffix.lower() == ".bvh":
-        from exporters import bvh
+        from physcap.exporters import bvh
 
         try:
             text = path.read_text()

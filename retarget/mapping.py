@@ -123,7 +123,7 @@ def _parse(data: Mapping[str, object], name: str) -> JointMap:
 
 
 def _preset_names() -> tuple[str, ...]:
-    folder = resources.files("retarget") / "presets"
+    folder = resources.files("physcap.retarget") / "presets"
     return tuple(sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml")))
 
 
@@ -135,7 +135,7 @@ def preset(name: str) -> JointMap:
     """A shipped preset by name (``PRESETS``); read once per process."""
     if name not in PRESETS:
         raise RetargetError(f"no mapping preset {name!r}; presets: {', '.join(PRESETS)}")
-    text = (resources.files("retarget") / "presets" / f"{name}.toml").read_text()
+    text = (resources.files("physcap.retarget") / "presets" / f"{name}.toml").read_text()
     return _parse(tomllib.loads(text), name)
 
 

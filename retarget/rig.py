@@ -228,7 +228,7 @@ def load_rig(path: Path, *, up: str = "y", metres_per_unit: float = 0.01) -> Rig
     suffix = path.suffix.lower()
     try:
         if suffix == ".bvh":
-            from exporters import bvh
+            from physcap.exporters import bvh
 
             clip = bvh.loads(path.read_text(), metres_per_unit=metres_per_unit, up=up)
             return rig_from_skeleton(clip.skeleton, name=path.stem, up=up, metres_per_unit=metres_per_unit)
@@ -239,7 +239,7 @@ def load_rig(path: Path, *, up: str = "y", metres_per_unit: float = 0.01) -> Rig
             if isinstance(data, dict) and "joints" in data:
                 return rig_from_description(data, name=path.stem)
         if suffix in _EXPORTER_SUFFIXES:
-            import exporters
+            from physcap import exporters
 
             return rig_from_skeleton(exporters.load(path).skeleton, name=path.stem)
     except OSError as exc:

@@ -2,7 +2,8 @@
 
 from pathlib import Path
 
-from exporters import bvh
+from physcap.exporters import bvh
+
 from physcap.mocap import CMU_METRES_PER_UNIT
 from physcap.records import Clip
 

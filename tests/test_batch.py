@@ -16,10 +16,12 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from physcap.retarget.reference import reference_rig
+from physcap.retarget.rig import description_from_rig
 from shared_paths import CMU, DATA
 from typer.testing import CliRunner
 
-import exporters
+from physcap import exporters
 from physcap.batch import (
     CAPTURE_REPORT,
     FORMAT_SUFFIXES,
@@ -33,8 +35,6 @@ from physcap.batch import (
 )
 from physcap.cli import app
 from physcap.errors import ConfigError
-from retarget.reference import reference_rig
-from retarget.rig import description_from_rig
 
 # Every test here takes seconds (captures, subprocesses, servers): left out of make test-fast.
 pytestmark = pytest.mark.slow

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from physcap.exporters import bvh
 
-from exporters import bvh
 from physcap.errors import FormatError
 from physcap.mocap import CMU_METRES_PER_UNIT, load_points
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from shared_paths import DATA
 
-import exporters
+from physcap import exporters
 from physcap.capture import REPORT_SCHEMA
 
 # Every test here takes seconds (captures, subprocesses, servers): left out of make test-fast.
@@ -117,9 +117,10 @@ def test_capture_of_a_real_video_with_a_person_leaving(tmp_path: Path) -> None:
 
 
 def test_capture_streams_and_retargets_as_it_goes(tmp_path: Path) -> None:
+    from physcap.retarget.reference import reference_rig
+    from physcap.retarget.rig import description_from_rig
+
     from physcap.stream.transport import Receiver, Recorder
-    from retarget.reference import reference_rig
-    from retarget.rig import description_from_rig
 
     rig = tmp_path / "mixamo.json"
     rig.write_text(json.dumps(description_from_rig(reference_rig("mixamo"), up="y", metres_per_unit=0.01)))

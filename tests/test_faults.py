@@ -37,7 +37,7 @@ import pytest
 from shared_paths import CMU, DATA
 from test_capture import load_report
 
-import exporters
+from physcap import exporters
 from physcap.records import Frame
 from physcap.sources import VideoSource
 

@@ -1,5 +1,6 @@
-"""pyproject.toml lists the packages by hand (assets/ maps to physcap.assets): every Python
-package of the tree must be in that list, or a wheel would install without it."""
+"""pyproject.toml lists the packages by hand (assets/, exporters/ and retarget/ map into
+physcap): every Python package of the tree must be in that list, or a wheel would install
+without it."""
 
 from __future__ import annotations
 
@@ -23,5 +24,7 @@ def test_every_package_of_the_tree_is_in_the_wheel() -> None:
         for init in (ROOT / top).rglob("__init__.py")
     }
     assert in_tree <= listed, sorted(map(str, in_tree - listed))
+    # No top-level name but physcap: "exporters" and "retarget" are other projects' names.
+    assert all(name == "physcap" or name.startswith("physcap.") for name in setuptools["packages"])
     data = setuptools["package-data"]["physcap.assets"]
     assert all((folders["physcap.assets"] / pattern).is_file() for pattern in data)

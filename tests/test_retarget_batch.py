@@ -6,15 +6,15 @@ import json
 from pathlib import Path
 
 import pytest
+from physcap.retarget.batch import Options, read_clip, retarget_files, summary
+from physcap.retarget.reference import reference_rig
+from physcap.retarget.rig import description_from_rig
 from shared_paths import CMU
 from typer.testing import CliRunner
 
-import exporters
+from physcap import exporters
 from physcap.cli import app
 from physcap.errors import RetargetError
-from retarget.batch import Options, read_clip, retarget_files, summary
-from retarget.reference import reference_rig
-from retarget.rig import description_from_rig
 
 
 @pytest.fixture()

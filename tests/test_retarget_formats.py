@@ -7,20 +7,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from physcap.exporters.timing import frame_timing
+from physcap.retarget import metrics
+from physcap.retarget.batch import read_clip
+from physcap.retarget.mapping import preset, suggest_mapping
+from physcap.retarget.reference import reference_rig
+from physcap.retarget.rig import Rig, load_rig, rig_from_skeleton
+from physcap.retarget.solve import Retargeter
 from shared_paths import CMU
 from typer.testing import CliRunner
 
-import exporters
-from exporters.timing import frame_timing
+from physcap import exporters
 from physcap.cli import app
 from physcap.mocap import CMU_METRES_PER_UNIT
 from physcap.records import Clip
-from retarget import metrics
-from retarget.batch import read_clip
-from retarget.mapping import preset, suggest_mapping
-from retarget.reference import reference_rig
-from retarget.rig import Rig, load_rig, rig_from_skeleton
-from retarget.solve import Retargeter
 
 RIG_SUFFIXES = (".usda", ".usdc", ".gltf", ".glb", ".json")
 

@@ -5,13 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from physcap.retarget.mapping import LINKS, PRESETS, REQUIRED, JointMap, load_mapping, preset, suggest_mapping
+from physcap.retarget.reference import reference_rig
+from physcap.retarget.rig import load_rig, rig_from_joints
 from shared_paths import DATA
 
 from physcap.character import Character
 from physcap.errors import RetargetError
-from retarget.mapping import LINKS, PRESETS, REQUIRED, JointMap, load_mapping, preset, suggest_mapping
-from retarget.reference import reference_rig
-from retarget.rig import load_rig, rig_from_joints
 
 OTHER = DATA / "mocap" / "other"
 

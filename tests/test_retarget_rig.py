@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from physcap.retarget.reference import reference_rig
+from physcap.retarget.rig import description_from_rig, load_rig, rig_from_description, rig_from_joints
 from shared_paths import DATA
 
 from physcap.errors import RetargetError
-from retarget.reference import reference_rig
-from retarget.rig import description_from_rig, load_rig, rig_from_description, rig_from_joints
 
 OTHER = DATA / "mocap" / "other"
 

@@ -6,6 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from physcap.retarget import metrics
+from physcap.retarget.batch import read_clip
+from physcap.retarget.mapping import preset, suggest_mapping
+from physcap.retarget.reference import reference_rig
+from physcap.retarget.rig import load_rig, rig_from_character, rig_from_skeleton
+from physcap.retarget.solve import Retargeter, bind
 from shared_paths import DATA
 
 from physcap.character import Character
@@ -15,12 +21,6 @@ from physcap.ik import fit_points
 from physcap.metrics import foot_skating, non_penetration
 from physcap.mocap import CMU_METRES_PER_UNIT, points_from_clip
 from physcap.records import Clip
-from retarget import metrics
-from retarget.batch import read_clip
-from retarget.mapping import preset, suggest_mapping
-from retarget.reference import reference_rig
-from retarget.rig import load_rig, rig_from_character, rig_from_skeleton
-from retarget.solve import Retargeter, bind
 
 UPPER_BODY = (
     "abdomen",

@@ -30,7 +30,7 @@ import json, sys
 for name in {OFFLINE_MODULES!r}:
     sys.modules[name] = None  # importing it now raises ImportError
 from pathlib import Path
-import physcap.cli, physcap.stream.transport, retarget.batch
+import physcap.cli, physcap.stream.transport, physcap.retarget.batch
 from physcap.capture import CaptureOptions, capture
 result = capture({str(SAMPLE)!r}, CaptureOptions(report=Path(sys.argv[1]), max_frames=15))
 print(json.dumps(sorted(name for name in sys.modules if name in {OFFLINE_MODULES!r} and sys.modules[name])))

@@ -54,7 +54,7 @@ def test_listen_prints_rate_loss_and_ignored(cmu_walk: Path) -> None:
 
 
 def test_listen_records_a_clip_file(cmu_walk: Path, tmp_path: Path) -> None:
-    from exporters import bvh
+    from physcap.exporters import bvh
 
     port, path = free_port(), tmp_path / "streamed.bvh"
     process = listen("--port", str(port), "--duration", "3", "--record", str(path))

@@ -563,7 +563,7 @@ def test_listen_vmc_survives_times_of_every_wrong_type(character: Character) -> 
 def test_listen_records_every_well_formed_frame_and_saves_when_stopped(
     stop: signal.Signals, cmu_clip: Clip, tmp_path: Path
 ) -> None:
-    import exporters
+    from physcap import exporters
 
     path = tmp_path / "take.json"
     listener = Listener("--record", str(path))

@@ -5,9 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from physcap.exporters.timing import frame_timing
 from scipy.spatial.transform import Rotation
 
-from exporters.timing import frame_timing
 from physcap.records import Clip
 
 REPO = Path(__file__).resolve().parents[2]

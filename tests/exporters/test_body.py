@@ -15,15 +15,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 from compare import REPO, TOLERANCE_M, assert_same_motion
+from physcap.exporters import gltf, usd
+from physcap.exporters.axes import R_WORLD_FILE
 from pxr import Usd, UsdGeom, UsdSkel
 from scipy.spatial import cKDTree
 from shared_paths import DATA
 from test_gltf import PygltflibFile, khronos_validation
 from test_usd import validation_issues
 
-import exporters
-from exporters import gltf, usd
-from exporters.axes import R_WORLD_FILE
+from physcap import exporters
 from physcap.capture import CaptureOptions, CaptureResult, capture
 from physcap.character import Character
 from physcap.errors import FormatError

@@ -11,9 +11,9 @@ import bvhio
 import numpy as np
 import pytest
 from compare import TOLERANCE_M, assert_same_motion
+from physcap.exporters import bvh
+from physcap.exporters.axes import R_WORLD_FILE
 
-from exporters import bvh
-from exporters.axes import R_WORLD_FILE
 from physcap.errors import ConfigError
 from physcap.records import Clip
 

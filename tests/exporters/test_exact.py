@@ -15,22 +15,22 @@ import numpy as np
 import pygltflib
 import pytest
 from compare import assert_same_motion
+from physcap.exporters import bvh, gltf, json_, load, save, usd
+from physcap.exporters.axes import R_WORLD_FILE, json_text
+from physcap.exporters.timing import GRID_TOLERANCE, RATE_TOLERANCE, frame_timing, nice_rate
+from physcap.retarget.batch import read_clip
+from physcap.retarget.mapping import preset, suggest_mapping
+from physcap.retarget.reference import reference_rig
+from physcap.retarget.rig import rig_from_skeleton
+from physcap.retarget.solve import Retargeter
 from pxr import Sdf, Usd
 from shared_paths import CMU
 from test_bvh_read import SINGLE_BONE
 from test_gltf import khronos_reports
 
-from exporters import bvh, gltf, json_, load, save, usd
-from exporters.axes import R_WORLD_FILE, json_text
-from exporters.timing import GRID_TOLERANCE, RATE_TOLERANCE, frame_timing, nice_rate
 from physcap.errors import FormatError
 from physcap.mocap import CMU_METRES_PER_UNIT
 from physcap.records import Clip, Skeleton
-from retarget.batch import read_clip
-from retarget.mapping import preset, suggest_mapping
-from retarget.reference import reference_rig
-from retarget.rig import rig_from_skeleton
-from retarget.solve import Retargeter
 
 NTSC = Fraction(30000, 1001)
 SCHEMA = jsonschema.Draft202012Validator(json.loads(json_.SCHEMA_PATH.read_text()))

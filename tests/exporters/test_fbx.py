@@ -13,12 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from compare import TOLERANCE_M
+from physcap.exporters import fbx
+from physcap.exporters.timing import frame_timing
 from scipy.spatial.transform import Rotation
 from shared_paths import CMU, DATA
 
-import exporters
-from exporters import fbx
-from exporters.timing import frame_timing
+from physcap import exporters
 from physcap.errors import ConfigError, FormatError
 from physcap.records import Clip, Skeleton
 
@@ -356,11 +356,11 @@ def test_blender_imports_the_body(character_clip: Clip, character, tmp_path: Pat
 
 
 def test_convert_and_retarget_commands_write_fbx(cmu_walk: Clip, tmp_path: Path) -> None:
+    from physcap.retarget.reference import reference_rig
+    from physcap.retarget.rig import description_from_rig
     from typer.testing import CliRunner
 
     from physcap.cli import app
-    from retarget.reference import reference_rig
-    from retarget.rig import description_from_rig
 
     runner = CliRunner()
     converted = tmp_path / "walk.fbx"

@@ -13,10 +13,10 @@ import numpy as np
 import pygltflib
 import pytest
 from compare import REPO, TOLERANCE_M, assert_same_motion
+from physcap.exporters import gltf, save
+from physcap.exporters.axes import R_WORLD_FILE
 from scipy.spatial.transform import Rotation
 
-from exporters import gltf, save
-from exporters.axes import R_WORLD_FILE
 from physcap.errors import FormatError
 from physcap.records import Clip
 

@@ -8,11 +8,11 @@ import jsonschema
 import numpy as np
 import pytest
 from compare import assert_same_motion, same_rotations
+from physcap.exporters import json_
+from physcap.exporters.axes import R_WORLD_FILE
+from physcap.exporters.timing import frame_timing
 from scipy.spatial.transform import Rotation
 
-from exporters import json_
-from exporters.axes import R_WORLD_FILE
-from exporters.timing import frame_timing
 from physcap.errors import FormatError
 from physcap.records import Clip
 

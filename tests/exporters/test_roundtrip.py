@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from compare import assert_same_motion, same_rotations
+from physcap.exporters import EXPORTERS, READERS, load, save
 
-from exporters import EXPORTERS, READERS, load, save
 from physcap.errors import ConfigError, FormatError
 from physcap.files import write_atomic_group
 from physcap.records import Clip
@@ -116,7 +116,7 @@ def test_missing_library_raises_a_helpful_import_error(
     character_clip: Clip, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setitem(sys.modules, "pxr", None)  # as if usd-core were not installed
-    monkeypatch.delitem(sys.modules, "exporters.usd", raising=False)
+    monkeypatch.delitem(sys.modules, "physcap.exporters.usd", raising=False)
     with pytest.raises(ImportError, match=r"usd files need the usd-core package \(pip install usd-core\)"):
         save(character_clip, tmp_path / "walk.usda")
     assert not list(tmp_path.iterdir())

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from compare import TOLERANCE_M, assert_same_motion
+from physcap.exporters import save, usd
 from pxr import Sdf, Usd, UsdGeom, UsdSkel, UsdValidation
 
-from exporters import save, usd
 from physcap.character import Character
 from physcap.errors import FormatError
 from physcap.geometry import R_ZUP_YUP

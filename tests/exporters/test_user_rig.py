@@ -18,6 +18,11 @@ import numpy as np
 import pytest
 import trimesh
 from compare import TOLERANCE_M, assert_same_motion
+from physcap.exporters import gltf, usd
+from physcap.retarget.batch import Options, read_clip, retarget_files
+from physcap.retarget.mapping import suggest_mapping
+from physcap.retarget.rig import load_rig, rig_from_skeleton
+from physcap.retarget.solve import Retargeter, bind
 from pxr import Sdf, Usd, UsdGeom, UsdShade, UsdSkel
 from scipy.spatial.transform import Rotation
 from shared_paths import CMU
@@ -26,17 +31,12 @@ from test_gltf import PygltflibFile, khronos_validation, pygltflib_positions
 from test_usd import usdskel_world_positions, validation_issues
 from typer.testing import CliRunner
 
-import exporters
-from exporters import gltf, usd
+from physcap import exporters
 from physcap.capture import CaptureOptions, capture
 from physcap.cli import app
 from physcap.errors import FormatError
 from physcap.mocap import CMU_METRES_PER_UNIT
 from physcap.records import Clip
-from retarget.batch import Options, read_clip, retarget_files
-from retarget.mapping import suggest_mapping
-from retarget.rig import load_rig, rig_from_skeleton
-from retarget.solve import Retargeter, bind
 
 # Every test here takes seconds (captures, subprocesses, servers): left out of make test-fast.
 pytestmark = pytest.mark.slow
