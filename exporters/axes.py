@@ -17,9 +17,9 @@ from collections.abc import Mapping
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from physcap.arrays import FloatArray
 from physcap.errors import ConfigError, FormatError
 from physcap.geometry import R_ZUP_YUP, quat_to_matrix
 from physcap.records import Clip, Skeleton
@@ -27,7 +27,6 @@ from physcap.records import Clip, Skeleton
 if TYPE_CHECKING:
     import trimesh
 
-FloatArray = NDArray[np.float64]
 
 # R_world_file for each supported up axis of a right-handed file.
 R_WORLD_FILE: dict[str, FloatArray] = {"y": R_ZUP_YUP, "z": np.eye(3)}

@@ -31,11 +31,12 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from physcap.arrays import FloatArray
 from physcap.errors import ConfigError, FormatError
 from physcap.geometry import quat_multiply
 from physcap.records import Clip, Skeleton
 
-from .axes import R_WORLD_FILE, FloatArray, check_units, euler_degrees, rotate_quats, to_file
+from .axes import R_WORLD_FILE, check_units, euler_degrees, rotate_quats, to_file
 from .timing import frame_timing
 
 _ROTATION_CHANNELS = {"Xrotation": "X", "Yrotation": "Y", "Zrotation": "Z"}

@@ -58,11 +58,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from physcap.arrays import FloatArray
 from physcap.errors import ConfigError, FormatError
 from physcap.geometry import quat_multiply
 from physcap.records import Clip, Skeleton
 
-from .axes import R_WORLD_FILE, FloatArray, euler_degrees, reframe, rest_matrices, to_file
+from .axes import R_WORLD_FILE, euler_degrees, reframe, rest_matrices, to_file
 from .json_ import FBX_TICKS_PER_SECOND, TIME_MODES
 from .timing import FrameTiming, frame_timing
 

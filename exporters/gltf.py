@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
+from physcap.arrays import FloatArray
 from physcap.errors import ConfigError, FormatError
 from physcap.records import Clip, Skeleton
 
@@ -42,7 +43,6 @@ from .timing import GRID_TOLERANCE, frame_timing
 if TYPE_CHECKING:
     import trimesh
 
-FloatArray = NDArray[np.float64]
 
 _FLOAT = 5126  # accessor componentType: 32-bit float
 _COMPONENT_TYPES = {

@@ -17,17 +17,15 @@ from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from physcap.arrays import FloatArray
 from physcap.errors import ConfigError, FormatError
 from physcap.geometry import quat_multiply
 from physcap.records import Clip, Skeleton
 
 from .axes import euler_degrees, from_file, json_text, to_file
 from .timing import FrameTiming, frame_timing
-
-FloatArray = NDArray[np.float64]
 
 SCHEMA_PATH = Path(__file__).with_name("fbx_json.schema.json")
 FBX_TICKS_PER_SECOND = 46_186_158_000

@@ -27,9 +27,8 @@ from dataclasses import dataclass
 from fractions import Fraction
 
 import numpy as np
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from physcap.arrays import FloatArray
 
 # A fifth of the 0.1 % between a whole rate and its NTSC neighbour (30 and 30000/1001), so the
 # two are never confused, yet above the rounding of frame times printed with six decimals up

@@ -34,17 +34,15 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-from numpy.typing import NDArray
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
 
+from physcap.arrays import FloatArray
 from physcap.errors import ConfigError, FormatError
 from physcap.geometry import matrix_to_quat, quat_to_matrix
 from physcap.records import Clip, Skeleton
 
 from .axes import R_WORLD_FILE, from_file, proxies_in_bind_pose, rest_matrices, to_file
 from .timing import frame_timing
-
-FloatArray = NDArray[np.float64]
 
 _UP_TOKENS = {"y": UsdGeom.Tokens.y, "z": UsdGeom.Tokens.z}
 _SCALE_TOLERANCE = 1e-4

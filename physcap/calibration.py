@@ -31,6 +31,7 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from .arrays import FloatArray
 from .body import _HEIGHT_FRACTIONS, DEFAULT_MASS, BodyDimensions
 from .camera import (
     FloorEstimate,
@@ -47,8 +48,6 @@ from .errors import ConfigError
 from .kinematic_fit import FitConfig, KinematicFitter
 from .records import Keypoints
 from .scene import SceneVertical
-
-FloatArray = NDArray[np.float64]
 
 FLOOR_MODES = ("estimate", "unknown")
 RESTING_HEIGHTS_PER_S = 0.25  # a foot keypoint slower than this in the image counts as resting

@@ -20,11 +20,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
+from .arrays import FloatArray
 from .errors import ConfigError
-
-FloatArray = NDArray[np.float64]
 
 # Default focal length: the longer image side in pixels, i.e. a 53.1 degree field of view
 # across it, typical of phone and webcam video.

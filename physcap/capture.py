@@ -37,6 +37,7 @@ from physcap import exporters
 from physcap.exporters import fbx
 
 from . import keypoint_file
+from .arrays import FloatArray
 from .body import DEFAULT_HEIGHT, DEFAULT_MASS, BodyDimensions
 from .calibration import Calibration, calibrate
 from .camera import Intrinsics, invert_transform, world_from_transform
@@ -58,7 +59,6 @@ from .sources import open_source
 from .support import SupportHeight
 from .timing import StageStats, Timed, in_background
 
-FloatArray = NDArray[np.float64]
 log = logging.getLogger(__name__)
 
 KEYPOINT_SUFFIX = ".npz"

@@ -36,12 +36,11 @@ import trimesh
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from .arrays import FloatArray
 from .body import DEFAULT_MASS, MASS_FRACTIONS, BodyDimensions
 from .errors import ConfigError
 from .geometry import matrix_to_quat
 from .records import CONTACT_NAMES, N_Q, Clip, Skeleton
-
-FloatArray = NDArray[np.float64]
 
 ROOT_DOF_NAMES: tuple[str, ...] = ("root_x", "root_y", "root_z", "root_yaw", "root_pitch", "root_roll")
 _MAX_EFFORT = 2000.0  # N m; generous, the QP's torque cost is what keeps torques human

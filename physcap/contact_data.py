@@ -19,14 +19,13 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import gaussian_filter1d
 
+from .arrays import FloatArray
 from .contact_labels import label_contacts, label_stationary
 from .contacts import INPUT_POINTS, MIRROR
 from .conventions import MEDIAPIPE_33
 from .errors import FormatError
 from .mocap import MocapPoints, load_points
 from .records import Keypoints
-
-FloatArray = NDArray[np.float64]
 
 # Mocap tracks that carry the contact labels, in CONTACT_NAMES order (forefoot = toe joint).
 LABEL_POINTS: tuple[str, ...] = ("l_heel", "l_toe", "r_heel", "r_toe")

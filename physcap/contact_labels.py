@@ -63,13 +63,10 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
-from numpy.typing import NDArray
 from scipy.signal import savgol_filter
 
+from .arrays import BoolArray, FloatArray
 from .errors import FormatError
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 SPEED_WINDOW = 0.10  # s
 CONTACT_SPEED = 0.08  # m/s

@@ -22,6 +22,7 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
+from .arrays import BoolArray, FloatArray
 from .contact_data import INPUT_POINTS, MIRROR, View, load_views
 from .contacts import (
     FOOT_POINTS,
@@ -37,9 +38,6 @@ from .contacts import (
 from .errors import ConfigError
 from .files import write_atomic
 from .records import STATE_NAMES
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 HELD_OUT = frozenset({"02", "09", "49"})  # walk, run, jump, dance and balance clips among them
 EVAL_SEED = 1000  # views for evaluation are drawn apart from the training seeds

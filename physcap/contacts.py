@@ -43,11 +43,10 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
+from .arrays import FloatArray
 from .conventions import MEDIAPIPE_33, keypoint_set, other_side
 from .errors import ConfigError, FormatError
 from .records import STATE_NAMES, ContactState, Keypoints
-
-FloatArray = NDArray[np.float64]
 
 WINDOW = 7
 # The network's input points, as character point names, in MediaPipe-33 order, and for each

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+from .arrays import FloatArray
 from .calibration import calibrate
 from .camera import Intrinsics
 from .capture import MIN_CALIBRATION_FRAMES, CaptureOptions
@@ -51,8 +52,6 @@ from .footage_eval import POINTS
 from .keypoint_file import KeypointRecording
 from .mocap import MocapPoints, load_points
 from .records import Keypoints
-
-FloatArray = NDArray[np.float64]
 
 # MediaPipe-33 landmarks of INPUT_POINTS, in that order (the others stay unseen).
 _LANDMARKS = [i for i, name in enumerate(MEDIAPIPE_33.names) if name in MEDIAPIPE_33.points]

@@ -22,11 +22,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
 
+from .arrays import FloatArray
 from .errors import FormatError
-
-FloatArray = NDArray[np.float64]
 
 # Row i of the lab axes is the .trc axis it comes from: lab x = trc Z, lab y = trc X, lab z = trc Y.
 TRC_TO_LAB = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])

@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import keypoint_file
+from .arrays import FloatArray
 from .capture import CaptureOptions, CaptureResult, capture
 from .conventions import MEDIAPIPE_33
 from .detect import MediaPipePose
@@ -44,8 +45,6 @@ from .footage import CalibratedCamera, Take, load_take
 from .metrics import joint_errors, lag, procrustes_align
 from .settings import Settings
 from .sources import open_source
-
-FloatArray = NDArray[np.float64]
 
 # Our character point -> (the truth's marker, MediaPipe's landmark).
 POINTS: dict[str, tuple[str, str]] = {

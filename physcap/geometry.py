@@ -16,10 +16,9 @@ Camera frame: OpenCV (x right, y down, z forward).
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-FloatArray = NDArray[np.float64]
+from .arrays import FloatArray
 
 # Rotation of +90 degrees about X: takes a Y-up right-handed frame to our Z-up world.
 R_ZUP_YUP: FloatArray = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])

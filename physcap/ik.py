@@ -11,11 +11,10 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 import pinocchio as pin
-from numpy.typing import NDArray
 
+from .arrays import FloatArray
 from .character import Character
 
-FloatArray = NDArray[np.float64]
 ResidualFn = Callable[[FloatArray], tuple[FloatArray, FloatArray]]
 
 # _LEVI_CIVITA[k, 3 i + j] = eps_ijk, so (p @ _LEVI_CIVITA).reshape(3, 3) @ w = w x p.

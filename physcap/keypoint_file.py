@@ -15,8 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
 
+from .arrays import FloatArray
 from .camera import Intrinsics
 from .conventions import keypoint_set
 from .errors import ConfigError, FormatError
@@ -25,7 +25,6 @@ from .records import Frame, Keypoints, frozen_array
 
 FORMAT = "physcap-keypoints"
 VERSION = 1
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)

@@ -29,14 +29,13 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from .arrays import FloatArray
 from .camera import Intrinsics, invert_transform
 from .character import Character
 from .conventions import keypoint_set
 from .errors import ConfigError
 from .ik import PointKinematics, solve_lm
 from .records import CONTACT_NAMES, Keypoints, KinematicPose
-
-FloatArray = NDArray[np.float64]
 
 # Rigid bones whose lengths rescale each frame's 3D detection to the character (both ends
 # must be seen). Distances a bending trunk or moving clavicles change are left out.

@@ -23,11 +23,10 @@ from dataclasses import dataclass
 from typing import Generic, TypeVar
 
 import numpy as np
-from numpy.typing import NDArray
 
+from .arrays import FloatArray
 from .errors import ConfigError
 
-FloatArray = NDArray[np.float64]
 Item = TypeVar("Item")
 
 # Gaussian width (s): plain averaging would cut off at about 2.7 Hz, like the PD's own

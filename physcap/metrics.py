@@ -8,12 +8,9 @@ newtons. Results are in SI units (metres, metres per second, ratios); reports co
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
+from .arrays import BoolArray, FloatArray
 from .errors import FormatError
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 
 def _pair(pred: FloatArray, gt: FloatArray) -> tuple[FloatArray, FloatArray]:

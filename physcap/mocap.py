@@ -13,18 +13,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
 
 from physcap.exporters import bvh
 
+from .arrays import FloatArray
 from .body import _HEIGHT_FRACTIONS
 from .camera import Intrinsics, invert_transform
 from .conventions import PHYSCAP_POINTS
 from .errors import FormatError
 from .geometry import forward_kinematics
 from .records import Clip, Keypoints
-
-FloatArray = NDArray[np.float64]
 
 CMU_METRES_PER_UNIT = 0.056444  # CMU's ASF length unit (shared/data/README.md)
 

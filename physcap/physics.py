@@ -55,11 +55,11 @@ from numpy.typing import NDArray
 from scipy.linalg.lapack import dpotrf, dpotrs
 from scipy.spatial.transform import Rotation
 
+from .arrays import FloatArray
 from .character import Character
 from .errors import ConfigError, SolverError
 from .records import CONTACT_NAMES, N_Q, ContactState, KinematicPose, PhysicsPose
 
-FloatArray = NDArray[np.float64]
 logger = logging.getLogger(__name__)
 
 GRAVITY = 9.81

@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from . import metrics
+from .arrays import FloatArray
 from .body import BodyDimensions
 from .character import Character
 from .contact_data import clip_category as categorise
@@ -45,8 +46,6 @@ from .ik import PointTargets, initial_root, solve_lm
 from .mocap import MocapPoints, load_points
 from .physics import PhysicsConfig, PhysicsOptimiser
 from .records import ContactState, Keypoints, KinematicPose
-
-FloatArray = NDArray[np.float64]
 
 BENCH_FPS = 25.0
 # The 17 joints scored by MPJPE and friends (a Human3.6M-like set of the character's points).

@@ -12,12 +12,12 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from .arrays import FloatArray
 from .character import Character
 from .errors import ConfigError
 from .files import write_atomic
 from .records import CONTACT_NAMES
 
-FloatArray = NDArray[np.float64]
 Image = NDArray[np.uint8]
 
 _KINEMATIC_BGR = (0, 200, 255)

@@ -22,11 +22,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from .arrays import BoolArray, FloatArray
 from .errors import FormatError
 from .geometry import forward_kinematics, quat_to_matrix
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 N_Q = 43
 CONTACT_NAMES: tuple[str, ...] = ("l_heel", "l_forefoot", "r_heel", "r_forefoot")

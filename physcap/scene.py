@@ -24,9 +24,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from .arrays import FloatArray
 from .camera import Intrinsics
-
-FloatArray = NDArray[np.float64]
 
 MAX_SIDE = 1280  # px: larger frames are downscaled before the line detector (its cost grows with area)
 MIN_SEGMENT = 0.03  # shortest segment used, as a share of the image diagonal (shorter ones are texture)

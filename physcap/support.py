@@ -40,9 +40,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from .arrays import FloatArray
 from .errors import ConfigError
-
-FloatArray = NDArray[np.float64]
 
 FEET = ((0, 1), (2, 3))  # rows of ``CONTACT_NAMES`` (l_heel, l_forefoot, r_heel, r_forefoot) per foot
 _EPSILON_S = 1e-6  # timestamps are sums of frame intervals: 3 / 30 s must count as 0.1 s

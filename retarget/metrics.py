@@ -4,12 +4,11 @@ penetration: ``physcap.metrics``)."""
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
+
+from physcap.arrays import FloatArray
 
 from .mapping import LINKS, NEXT_LINK
 from .solve import Binding
-
-FloatArray = NDArray[np.float64]
 
 
 def bone_directions(binding: Binding, world_p: FloatArray) -> tuple[tuple[str, ...], FloatArray]:

@@ -13,15 +13,14 @@ about the vertical (a Y-up file facing +Z faces -Y in our world).
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from physcap.arrays import FloatArray
 from physcap.geometry import matrix_to_quat
 
 from .mapping import JointMap, preset
 from .rig import Rig, rest_transforms, rig_from_character, rig_from_joints
 
-FloatArray = NDArray[np.float64]
 _ARM_RAISE_DEG = {"t": 90.0, "a": 45.0, "down": 0.0}
 
 

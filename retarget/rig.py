@@ -36,13 +36,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
 
+from physcap.arrays import FloatArray
 from physcap.errors import FormatError, RetargetError
 from physcap.geometry import R_ZUP_YUP, change_basis, matrix_to_quat, quat_to_matrix
 from physcap.records import Skeleton
-
-FloatArray = NDArray[np.float64]
 
 _UP_AXES = {"y": R_ZUP_YUP, "z": np.eye(3)}
 _EXPORTER_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz", ".gltf", ".glb", ".json")

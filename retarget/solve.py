@@ -33,6 +33,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
+from physcap.arrays import BoolArray, FloatArray
 from physcap.body import _HEIGHT_FRACTIONS
 from physcap.contact_labels import label_contacts  # imported here, so that forked workers share it
 from physcap.errors import RetargetError
@@ -41,9 +42,6 @@ from physcap.records import CONTACT_NAMES, Clip
 
 from .mapping import LINKS, NEXT_LINK, JointMap, preset, suggest_mapping
 from .rig import Rig, rest_transforms, rig_from_character
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 BLEND_S = 0.08  # seconds over which a planted foot settles onto the floor or lets go
 HEEL_PER_BALL = _HEIGHT_FRACTIONS["heel_length"] / _HEIGHT_FRACTIONS["ball_length"]

@@ -25,8 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ..arrays import BoolArray, FloatArray
 from ..errors import FormatError
-from ..records import CONTACT_NAMES, BoolArray, Clip, FloatArray, Skeleton, frozen_array
+from ..records import CONTACT_NAMES, Clip, Skeleton, frozen_array
 
 VERSION = 1
 MAGIC = b"PCST"

@@ -34,9 +34,10 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from ..arrays import FloatArray
 from ..errors import RetargetError
 from ..geometry import quat_multiply
-from ..records import FloatArray, Skeleton
+from ..records import Skeleton
 from .protocol import MAX_DATAGRAM, DatagramError, DropReason, StreamPose
 
 DEFAULT_VMC_PORT = 39539
