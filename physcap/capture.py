@@ -43,7 +43,7 @@ from .calibration import Calibration, calibrate
 from .camera import Intrinsics, invert_transform, world_from_transform
 from .character import Character
 from .contacts import ContactDetector
-from .detect import ConsistentSides, MediaPipePose, SameSubject, has_person
+from .detect import ConsistentSides, Detector, MediaPipePose, SameSubject, has_person
 from .errors import ConfigError, FormatError
 from .files import write_atomic
 from .geometry import matrix_to_quat
@@ -522,9 +522,9 @@ class _Inputs:
     """The run's input: keypoints per frame (and the frame image when there is one)."""
 
     def __init__(
-        self, spec: str, options: CaptureOptions, track: _Track, detector: MediaPipePose | None = None
+        self, spec: str, options: CaptureOptions, track: _Track, detector: Detector | None = None
     ) -> None:
-        self.detector: MediaPipePose | None = None
+        self.detector: Detector | None = None
         self._own_detector = detector is None
         self.source = None
         self._closed = False
@@ -594,13 +594,14 @@ def capture(
     options: CaptureOptions,
     on_frame: Callable[[int, int | None], None] | None = None,
     stop: StopRequest | None = None,
-    detector: MediaPipePose | None = None,
+    detector: Detector | None = None,
 ) -> CaptureResult:
     """Run the whole pipeline over ``spec`` (a video, an image folder, ``webcam:N`` or a
     recorded keypoint file) and write what ``options`` asks for; ``stop`` ends the take
     early, written for the frames so far (the report's ``end`` says why and where).
-    ``detector``: the CNN to use on images (reset first, left open), so that a batch loads it
-    once per process rather than once per take; None: one of the run's own."""
+    ``detector``: the keypoint detector to use on images (``physcap.detect.Detector``: reset
+    first, left open), so that a batch loads the CNN once per process rather than once per
+    take, or to run another detector than MediaPipe; None: a MediaPipe one of the run's own."""
     check_options(options)
     stop = StopRequest() if stop is None else stop
     track = _Track()

@@ -31,11 +31,14 @@ from .records import Frame, Keypoints
 
 
 class Detector(Protocol):
-    """A per-frame keypoint detector (tracking state lives inside it, hence ``close``)."""
+    """A per-frame keypoint detector (tracking state lives inside it, hence ``reset`` for
+    another video and ``close``): what ``capture`` runs on images, MediaPipe's or another."""
 
     convention: str
 
     def process(self, frame: Frame) -> Keypoints: ...
+
+    def reset(self) -> None: ...
 
     def close(self) -> None: ...
 

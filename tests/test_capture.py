@@ -14,8 +14,11 @@ import numpy as np
 import pytest
 from shared_paths import DATA
 
-from physcap import exporters
-from physcap.capture import REPORT_SCHEMA
+from physcap import exporters, keypoint_file
+from physcap.capture import REPORT_SCHEMA, CaptureOptions, capture
+from physcap.detect import MediaPipePose
+from physcap.records import Frame, Keypoints
+from physcap.sources import open_source
 
 # Every test here takes seconds (captures, subprocesses, servers): left out of make test-fast.
 pytestmark = pytest.mark.slow
@@ -277,3 +280,37 @@ def test_the_first_signal_asks_for_a_stop_and_the_second_aborts() -> None:
         assert ignored.reason is None and signal.getsignal(signal.SIGTERM) is signal.SIG_IGN
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+class ReplayDetector:
+    """A detector that is not MediaPipe (``physcap.detect.Detector``): keypoints recorded
+    earlier, handed out frame by frame."""
+
+    def __init__(self, recording: keypoint_file.KeypointRecording) -> None:
+        self.convention = recording.convention
+        self._keypoints = list(recording)
+        self.calls = 0
+
+    def process(self, frame: Frame) -> Keypoints:
+        keypoints = self._keypoints[self.calls]
+        self.calls += 1
+        assert keypoints.t == pytest.approx(frame.t)
+        return keypoints
+
+    def reset(self) -> None:
+        self.calls = 0
+
+    def close(self) -> None:
+        raise AssertionError("the capture closes only a detector of its own")
+
+
+def test_another_detector_than_mediapipe_drives_the_capture(tmp_path: Path) -> None:
+    with open_source(VIDEO) as frames, MediaPipePose() as mediapipe:
+        recording = keypoint_file.record(frames, mediapipe.process, frames.fps, source=VIDEO.stem)
+    replay = ReplayDetector(recording)
+    replay.calls = 7  # reset first: a detector left mid-video by an earlier take
+    ours = capture(str(VIDEO), CaptureOptions(report=tmp_path / "replay.json"), detector=replay)
+    theirs = capture(str(VIDEO), CaptureOptions(report=tmp_path / "mediapipe.json"))
+    assert replay.calls == recording.n_frames
+    assert np.array_equal(ours.motion.q_final, theirs.motion.q_final)
+    assert np.array_equal(ours.motion.q_kinematic, theirs.motion.q_kinematic)
