@@ -55,7 +55,7 @@ from .preview import PreviewWriter, SkeletonPainter, plot_contacts_and_forces
 from .records import CONTACT_NAMES, N_Q, Clip, ContactState, Frame, Keypoints, KinematicPose, PhysicsPose
 from .scene import SceneVertical, scene_geometry
 from .settings import Settings
-from .sources import open_source
+from .sources import FrameSource, open_source
 from .support import SupportHeight
 from .timing import StageStats, Timed, in_background
 
@@ -522,27 +522,35 @@ class _Inputs:
     """The run's input: keypoints per frame (and the frame image when there is one)."""
 
     def __init__(
-        self, spec: str, options: CaptureOptions, track: _Track, detector: Detector | None = None
+        self,
+        spec: str | FrameSource,
+        options: CaptureOptions,
+        track: _Track,
+        detector: Detector | None = None,
     ) -> None:
         self.detector: Detector | None = None
         self._own_detector = detector is None
-        self.source = None
+        self._own_source = isinstance(spec, str)
+        self.source: FrameSource | None = None
         self._closed = False
         self._frames: Iterator[Frame] | None = None
         self.subject = SameSubject()
         self.sides = ConsistentSides()
-        if spec.endswith(KEYPOINT_SUFFIX):
+        if isinstance(spec, str) and spec.endswith(KEYPOINT_SUFFIX):
             recording = keypoint_file.load(Path(spec))
             self.fps, self.size, self.frame_count = recording.fps, recording.image_size, recording.n_frames
             self.recorded_intrinsics = recording.intrinsics
             self.description = {"kind": "keypoint file", "path": spec, "keypoint_set": recording.convention}
             self._items: Iterator[_Item] = _recorded(recording)
             return
-        self.source = open_source(spec)
+        self.source = open_source(spec) if isinstance(spec, str) else spec
         self.fps, self.size, self.frame_count = self.source.fps, self.source.size, self.source.frame_count
         self.recorded_intrinsics = None
-        webcam = spec.startswith("webcam:")
-        self.description = {"kind": "webcam" if webcam else "video or images", "path": spec}
+        webcam = isinstance(spec, str) and spec.startswith("webcam:")
+        if isinstance(spec, str):
+            self.description = {"kind": "webcam" if webcam else "video or images", "path": spec}
+        else:
+            self.description = {"kind": "frame source", "path": type(spec).__name__}
         if detector is not None:
             detector.reset()
         self.detector = MediaPipePose() if detector is None else detector
@@ -585,19 +593,20 @@ class _Inputs:
                 close()
         if self.detector is not None and self._own_detector:
             self.detector.close()
-        if self.source is not None:
+        if self.source is not None and self._own_source:
             self.source.close()
 
 
 def capture(
-    spec: str,
+    spec: str | FrameSource,
     options: CaptureOptions,
     on_frame: Callable[[int, int | None], None] | None = None,
     stop: StopRequest | None = None,
     detector: Detector | None = None,
 ) -> CaptureResult:
-    """Run the whole pipeline over ``spec`` (a video, an image folder, ``webcam:N`` or a
-    recorded keypoint file) and write what ``options`` asks for; ``stop`` ends the take
+    """Run the whole pipeline over ``spec`` (a video, an image folder, ``webcam:N``, a
+    recorded keypoint file, or any ``physcap.sources.FrameSource``: frames from elsewhere,
+    left open) and write what ``options`` asks for; ``stop`` ends the take
     early, written for the frames so far (the report's ``end`` says why and where).
     ``detector``: the keypoint detector to use on images (``physcap.detect.Detector``: reset
     first, left open), so that a batch loads the CNN once per process rather than once per
@@ -889,7 +898,7 @@ def _chain(first: list, rest: Iterator) -> Iterator:
     yield from rest
 
 
-def _check_complete(spec: str, inputs: _Inputs, track: _Track) -> None:
+def _check_complete(spec: str | FrameSource, inputs: _Inputs, track: _Track) -> None:
     expected = inputs.frame_count
     got = len(track.times) + track.dropped
     if inputs.description["kind"] == "video or images" and expected and got < TRUNCATED_SHARE * expected:

@@ -34,7 +34,8 @@ if "OPENCV_LOG_LEVEL" not in os.environ:
 
 
 class FrameSource(Protocol):
-    """What the capture pipeline reads frames from."""
+    """What the capture pipeline reads frames from: ``open_source``'s, or any object with
+    these (``capture`` takes one in place of a path)."""
 
     fps: float
     size: tuple[int, int]

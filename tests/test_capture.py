@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -314,3 +316,32 @@ def test_another_detector_than_mediapipe_drives_the_capture(tmp_path: Path) -> N
     assert replay.calls == recording.n_frames
     assert np.array_equal(ours.motion.q_final, theirs.motion.q_final)
     assert np.array_equal(ours.motion.q_kinematic, theirs.motion.q_kinematic)
+
+
+class FramesInMemory:
+    """A frame source that is not a file (``physcap.sources.FrameSource``): frames an
+    application already holds, e.g. rendered or received ones."""
+
+    def __init__(self, frames: list[Frame], fps: float) -> None:
+        self.fps, self.frame_count = fps, len(frames)
+        self.size = frames[0].image.shape[1::-1]
+        self._frames = frames
+        self.closed = False
+
+    def __iter__(self) -> Iterator[Frame]:
+        return iter(self._frames)
+
+    def close(self) -> None:
+        self.closed = True
+
+
+def test_frames_from_another_source_than_a_file_are_captured_alike(tmp_path: Path) -> None:
+    frames = 40  # 1080 x 1920 images: 250 MB held
+    with open_source(VIDEO) as video:
+        source = FramesInMemory(list(itertools.islice(video, frames)), video.fps)
+    ours = capture(source, CaptureOptions(report=tmp_path / "memory.json"))
+    theirs = capture(str(VIDEO), CaptureOptions(report=tmp_path / "file.json", max_frames=frames))
+    assert len(ours.motion.times) == frames
+    assert np.array_equal(ours.motion.q_final, theirs.motion.q_final)
+    assert valid_report(ours.report)["input"]["kind"] == "frame source"
+    assert not source.closed  # the caller's source is left open, as a given detector is
