@@ -707,6 +707,71 @@ def eval_footage(
     typer.echo(json.dumps(results, indent=1) if json_output else format_results(results))
 
 
+@eval_app.command("simulated")
+def eval_simulated(
+    mocap: Annotated[Path, typer.Option(help="Folder of CMU-named BVH clips.", exists=True, file_okay=False)],
+    split: Annotated[
+        str, typer.Option(help="The clips of a split by CMU subject: development, validation or all.")
+    ] = "validation",
+    clips: Annotated[
+        str | None, typer.Option(help="Only these clips, comma-separated (instead of --split).")
+    ] = None,
+    views: Annotated[int, typer.Option(min=1, help="Random cameras per clip.")] = 1,
+    seconds: Annotated[
+        float, typer.Option(min=1.0, help="Seconds of each view captured (at most the clip).")
+    ] = 10.0,
+    seed: Annotated[int, typer.Option(help="Seed of every random draw.")] = 0,
+    settings: Annotated[
+        str,
+        typer.Option(
+            help="Captures per view, comma-separated: default (the guessed focal length), intrinsics "
+            "(the true one), calibrated (the true focal length and floor)."
+        ),
+    ] = "default,intrinsics",
+    jobs: Annotated[int, typer.Option("-j", "--jobs", min=1, help="Clips run in parallel processes.")] = 1,
+    json_output: Annotated[bool, typer.Option("--json", help="Print the results as JSON only.")] = False,
+    config: SettingsFile = None,
+    assignments: SettingAssignments = None,
+    compare_config: Annotated[
+        Path | None,
+        typer.Option(help="Also run settings B: A's with this file's applied; print B against A."),
+    ] = None,
+    compare_assignments: Annotated[
+        list[str] | None,
+        typer.Option("--compare-set", help="A setting of B (SECTION.FIELD=VALUE); repeatable."),
+    ] = None,
+) -> None:
+    """The whole capture on mocap seen by random cameras through MediaPipe-like detections,
+    scored as a real calibrated take is (``physcap eval footage``'s measures)."""
+    import json
+
+    from .footage_sim import format_paired_simulation, format_simulation, simulate
+    from .settings import load_settings
+
+    comparing = compare_config is not None or bool(compare_assignments)
+    try:
+        names = None if clips is None else [c for c in clips.split(",") if c]
+        runs = {"A": load_settings(config, assignments or ())}
+        if comparing:
+            runs["B"] = load_settings(compare_config, compare_assignments or (), base=runs["A"])
+        chosen = tuple(s for s in settings.split(",") if s)
+        results = {
+            label: simulate(mocap, split, views, seed, seconds, chosen, stages, names, jobs)
+            for label, stages in runs.items()
+        }
+    except PhyscapError as error:
+        raise fail(error) from error
+    if json_output:
+        typer.echo(json.dumps(results if comparing else results["A"], indent=1))
+        return
+    for label, result in results.items():
+        if comparing:
+            typer.echo(f"settings {label}:")
+        typer.echo(format_simulation(result))
+    if comparing:
+        typer.echo(format_paired_simulation(results["A"], results["B"]))
+
+
 @eval_app.command("floor")
 def eval_floor(
     mocap: Annotated[Path, typer.Option(help="Folder of CMU-named BVH clips.", exists=True, file_okay=False)],

@@ -276,15 +276,20 @@ def synthetic_view(
     model: DetectorErrorModel = MEASURED_ERRORS,
     ranges: CameraRanges = RANDOM_CAMERA,
     fps: float | None = None,
+    seconds: float | None = None,
 ) -> SyntheticView:
-    """A random camera's Stage-I-like view of the first ``calibration_frames`` frames from a
-    random start in the clip (at ``fps``, or a random capture rate)."""
+    """A random camera's Stage-I-like view of ``seconds`` of the clip (the first
+    ``calibration_frames`` frames when None; at most the whole clip) from a random start (at
+    ``fps``, or a random capture rate)."""
     span = valid_span(points)
     times = points.times[span]
     world = np.stack([points.track(n) for n in INPUT_POINTS], axis=1)[span]
     rate = float(fps if fps is not None else FPS_CHOICES[rng.integers(len(FPS_CHOICES))])
     capture_times, frames = resample(times, np.arange(len(times)), rate, rng)
-    n = min(calibration_frames(rate), len(frames))
+    wanted = (
+        calibration_frames(rate) if seconds is None else max(calibration_frames(rate), round(seconds * rate))
+    )
+    n = min(wanted, len(frames))
     if n < MIN_CALIBRATION_FRAMES:
         raise FormatError(
             f"the clip's valid part holds {len(frames)} frames at {rate:g} fps, "

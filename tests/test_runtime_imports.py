@@ -23,6 +23,7 @@ OFFLINE_MODULES = (
     "physcap.floor_check",
     "physcap.physics_bench",
     "physcap.footage_eval",
+    "physcap.footage_sim",
     "physcap.footage",
 )
 RUNTIME = f"""
