@@ -112,6 +112,12 @@ class PhysicsConfig:
     sight_correction_time: float = 0.1
     floor_conflict_time: float = 2.0
     sight_conflict_band: float = 0.03
+    # s: given the camera's position, the reference body follows its held points along its
+    # root's line of sight with this time constant: a planted foot stays where its anchor says,
+    # so Stage I's depth noise (its body sliding along its lines of sight) is Stage I's error,
+    # not motion, and following it would stretch and fold the legs between the held feet and
+    # the tracked root. 0 (the default): off.
+    planted_depth_time: float = 0.0
     step: float = 0.01  # phi at 25 fps, s; at other rates n = round(1 / (fps * step)) steps of 1 / (fps * n)
     # Eq. 5's feed-forward qddot_kin: this gain times the change of the input velocity,
     # exponentially smoothed with each frame weighing velocity_smoothing (the raw causal
@@ -360,6 +366,7 @@ class PhysicsOptimiser:
         self._demand: FloatArray | None = None  # Eq. 7's low-passed root wrench demand, N and N m
         self._sight_rise = 0.0  # m, how far the root's offset along its line of sight lifts planted feet
         self._floor_conflict: float | None = None  # m, planted points under the floor, running mean
+        self._planted_shift = 0.0  # m, the reference body's offset along its root's line of sight
         self.report = PhysicsReport()
 
     # -- per frame ------------------------------------------------------------------------------
@@ -394,6 +401,8 @@ class PhysicsOptimiser:
         q_kin = self._on_floor(self._correct_pose(q_kin, contacts), contacts.contacts)
         if first:  # the state starts at the first pose; its velocity is known one frame later
             self._q, self._q_kin_prev = self._out_of_floor(q_kin), q_kin.copy()
+        held = self._update_anchors(q_kin, contacts.contacts)
+        q_kin = self._follow_planted_depth(q_kin, held)
         given = rates is not None and pose.valid
         if given:
             qdot_kin, qddot_kin = (np.array(rate) for rate in rates)
@@ -413,7 +422,6 @@ class PhysicsOptimiser:
                 (smooth - self._qdot_kin_smooth) * self.fps
             )
             self._qdot_kin_smooth = smooth
-        held = self._update_anchors(q_kin, contacts.contacts)
         if first and given:
             # The state is this frame's pose and velocity: nothing to simulate yet. Semi-implicit
             # Euler's velocities lie half a step before its positions (q += dt * qdot after qdot
@@ -743,6 +751,29 @@ class PhysicsOptimiser:
         covariance_z[2] += across
         q = q_kin.copy()
         q[:3] += self._sight_rise * covariance_z / covariance_z[2]
+        return q
+
+    def _follow_planted_depth(self, q_kin: FloatArray, held: NDArray[np.bool_]) -> FloatArray:
+        """``q_kin`` moved along its root's line of sight by as much as its held points lie off
+        their anchors along it (least squares over the held points, horizontally: an anchor is
+        horizontal), followed at ``planted_depth_time``; with no point held the offset fades at
+        that rate. A shift along the line of sight keeps the body's place in the image."""
+        cfg = self.config
+        if self._camera is None or cfg.planted_depth_time == 0.0:
+            return q_kin
+        rate = min(1.0, 1.0 / (self.fps * cfg.planted_depth_time))
+        sight = q_kin[:3] - self._camera
+        sight /= np.linalg.norm(sight)
+        target = 0.0
+        if held.any():
+            points = self.character.contact_points(q_kin)
+            off_anchor = self._anchor[held] - points[held, :2]
+            target = float(
+                np.sum(off_anchor @ sight[:2]) / (np.count_nonzero(held) * (sight[:2] @ sight[:2]))
+            )
+        self._planted_shift += rate * (target - self._planted_shift)
+        q = q_kin.copy()
+        q[:3] += self._planted_shift * sight
         return q
 
     def _correct_pose(self, q_kin: FloatArray, contacts: ContactState) -> FloatArray:

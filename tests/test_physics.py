@@ -271,6 +271,29 @@ def test_flagged_feet_are_held_while_the_input_swings_along_the_line_of_sight(ch
     assert followed > 0.6 * foot_speeds(character, unknown)[10:].mean()
 
 
+def test_held_feet_keep_the_body_from_swinging_with_the_inputs_depth(character: Character) -> None:
+    # The same swing along the line of sight, with the feet held: following it, the root
+    # swings between held feet and the legs fold and stretch; following the held feet along
+    # the line of sight instead, the body stays in place, in the input's (unchanging) pose.
+    q0 = on_floor(character, character.neutral_q())
+    swing = [q0 + np.r_[0.2 * np.sin(2 * np.pi * 1.5 * f / 25), np.zeros(42)] for f in range(75)]
+    camera = np.array([-6.0, 0.0, 1.5])
+    out = {
+        time: run(
+            PhysicsOptimiser(character, 25.0, PhysicsConfig(planted_depth_time=time), camera_position=camera),
+            swing,
+            MOVING_CONTACT,
+        )[25:]
+        for time in (0.0, 0.1)
+    }
+    assert all(o.status == "ok" for run_out in out.values() for o in run_out)
+    root_swing = {time: np.ptp([o.q[0] for o in run_out]) for time, run_out in out.items()}
+    assert root_swing[0.0] > 0.15
+    assert root_swing[0.1] < 0.3 * root_swing[0.0]
+    legs = {time: max(np.abs(o.q[6:] - q0[6:]).max() for o in run_out) for time, run_out in out.items()}
+    assert legs[0.1] < 0.5 * legs[0.0]
+
+
 def test_a_depth_step_of_the_input_is_held_only_where_the_image_cannot_show_it(character: Character) -> None:
     # Stage I's feet jump 0.3 m in x. A camera 6 m away on the -x side sees that along its
     # lines of sight (the feet keep their place in its image): held, the feet only slide (at
