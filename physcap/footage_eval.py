@@ -8,6 +8,7 @@ camera (no alignment), for three poses: MediaPipe's own metric 3D placed at Stag
 Stage I's pose, and the final pose. Per pose:
 
 - ``depth_bias``: median over frames of our root's depth (camera z) over the truth's, less 1;
+  ``depth_drift``: the standard deviation over frames of that ratio over its median;
 - ``pa_mpjpe_mm``, ``root_relative_mpjpe_mm``, ``global_mpjpe_mm``: over the points both
   have (hips, knees, ankles, heels, big toes, shoulders, elbows, wrists); the root is the
   hips' midpoint;
@@ -184,6 +185,7 @@ def score_pose(
     steps = np.linalg.norm(np.diff(root, axis=0), axis=1)[frames[1:] & frames[:-1]]
     scores: dict[str, object] = {
         "depth_bias": float(1.0 / scale - 1.0),
+        "depth_drift": float(np.std(scale / ratio[frames])),
         "pa_mpjpe_mm": 1e3 * float(joint_errors(procrustes_align(p, t), t).mean()),
         "root_relative_mpjpe_mm": 1e3 * float(np.linalg.norm((p - root_p) - (t - root_t), axis=-1).mean()),
         "global_mpjpe_mm": 1e3 * float(joint_errors(p, t).mean()),

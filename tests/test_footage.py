@@ -61,6 +61,10 @@ def test_a_pose_scored_against_itself_has_no_error_and_a_scaled_one_its_depth_bi
     assert scaled["depth_bias"] == pytest.approx(0.1, abs=1e-9)
     assert max(scaled["e2d_px"].values()) < 1e-6
     assert scaled["global_mpjpe_mm"] > 100.0
+    assert exact["depth_drift"] < 1e-12 and scaled["depth_drift"] < 1e-9
+    # Half the frames 10 % further, half as the truth: a drift of about half the step.
+    drifting = np.where((np.arange(len(truth)) % 2 == 0)[:, None, None], further, truth)
+    assert 0.045 < score_pose(take, "cam02", drifting, None, frames)["depth_drift"] < 0.05
     # Soles 2 cm under the lab floor in every frame: no frame passes PNP.
     soles = np.zeros((len(truth), 4, 3)) + [0.0, 0.0, -0.02]
     assert score_pose(take, "cam02", truth, soles, frames)["pnp_lab"] == 0.0
