@@ -114,14 +114,17 @@ def check_writable(path: Path | str) -> None:
         raise ConfigError(f"cannot write {path}: folder {path.parent} does not exist")
 
 
-# The rig files each format can write the user's character into: a copy of the rig's own file
-# (meshes, skins, materials, textures) with the new animation (its encoder's ``rig`` option).
+# The rig files each format can write the user's character into (its encoder's ``rig`` option):
+# a rig in the output's own format comes back as a copy of its file (meshes, skins, materials,
+# textures) with the new animation; a glTF rig in USD or FBX has its meshes, skin and base
+# colour materials carried across (``meshes.RigMeshes``).
 _GLTF_RIGS, _USD_RIGS = (".gltf", ".glb"), (".usd", ".usda", ".usdc", ".usdz")
 RIG_FORMATS: dict[str, tuple[str, ...]] = {
     "gltf": _GLTF_RIGS,
     "glb": _GLTF_RIGS,
-    "usda": _USD_RIGS,
-    "usdc": _USD_RIGS,
+    "usda": _USD_RIGS + _GLTF_RIGS,
+    "usdc": _USD_RIGS + _GLTF_RIGS,
+    "fbx": _GLTF_RIGS,
 }
 
 

@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import struct
 import zlib
+from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -63,8 +64,10 @@ from physcap.errors import ConfigError, FormatError
 from physcap.geometry import quat_multiply
 from physcap.records import Clip, Skeleton
 
+from . import gltf
 from .axes import R_WORLD_FILE, euler_degrees, reframe, rest_matrices, to_file
 from .json_ import FBX_TICKS_PER_SECOND, TIME_MODES
+from .meshes import RigMeshes
 from .timing import FrameTiming, frame_timing
 
 if TYPE_CHECKING:
@@ -346,75 +349,95 @@ def _matrix(T: FloatArray) -> bytes:
     return _array(np.ascontiguousarray(T.T).ravel().astype("<f8"))
 
 
-def _body(
-    proxies: Mapping[str, trimesh.Trimesh],
-    names: Sequence[str],
-    world_rest: FloatArray,
-    file_from_world: FloatArray,
-    model_ids: Sequence[int],
+class _Influence:
+    """A cluster: the vertices one joint moves, their weights, and that joint's bind transform."""
+
+    __slots__ = ("joint", "vertices", "weights", "bind")
+
+    def __init__(self, joint: int, vertices: np.ndarray, weights: np.ndarray, bind: FloatArray) -> None:
+        self.joint, self.vertices, self.weights, self.bind = joint, vertices, weights, bind
+
+
+def _layer_element(kind: str, mapping: str, reference: str, *data: _Node) -> _Node:
+    return _Node(
+        kind,
+        _i32(0),
+        children=[
+            _Node("Version", _i32(101)),
+            _Node("Name", _text("")),
+            _Node("MappingInformationType", _text(mapping)),
+            _Node("ReferenceInformationType", _text(reference)),
+            *data,
+        ],
+    )
+
+
+def _mesh(
+    name: str,
+    points: FloatArray,
+    faces: np.ndarray,
+    normals: FloatArray | None,
+    uvs: FloatArray | None,
+    has_material: bool,
+    influences: Sequence[_Influence],
+    joints: tuple[Sequence[str], Sequence[int]],
     new_id: Callable[[], int],
     connect: Callable[..., None],
 ) -> tuple[list[_Node], int]:
-    """The body's Model, Geometry, Skin and Clusters (module docstring), and its model's id."""
-    unknown = sorted(set(proxies) - set(names))
-    if unknown:
-        raise FormatError(f"proxy meshes for joints the skeleton lacks: {', '.join(unknown)}")
-    points, normals, polygons, clusters = [], [], [], []
-    start = 0
-    rotation = file_from_world / np.linalg.norm(file_from_world[:, 0])
-    for joint, mesh in proxies.items():
-        j = names.index(joint)
-        placed = world_rest[j, :3, :3]
-        local = np.asarray(mesh.vertices, dtype=np.float64) @ file_from_world.T
-        points.append(local @ placed.T + world_rest[j, :3, 3])
-        normals.append(np.asarray(mesh.vertex_normals, dtype=np.float64) @ rotation.T @ placed.T)
-        faces = np.asarray(mesh.faces, dtype=np.int64) + start
-        faces[:, -1] = ~faces[:, -1]  # a polygon's last index is stored as -(index + 1)
-        polygons.append(faces.ravel())
-        clusters.append((j, np.arange(start, start + len(mesh.vertices))))
-        start += len(mesh.vertices)
+    """A ``Mesh`` model at the scene's root (an identity transform, so each cluster's
+    ``Transform`` is its ``TransformLink``'s inverse), its ``Geometry`` of triangles with any
+    vertex normals, UVs (by polygon vertex) and material slot, deformed by one ``Skin`` with a
+    ``Cluster`` per influence, named after its joint (``joints``: names and model ids); its
+    nodes and its model's id."""
+    names, model_ids = joints
+    polygons = np.array(faces, dtype=np.int64)
+    polygons[:, -1] = ~polygons[:, -1]  # a polygon's last index is stored as -(index + 1)
+    elements: list[_Node] = []
+    if normals is not None:
+        elements.append(
+            _layer_element(
+                "LayerElementNormal",
+                "ByVertice",
+                "Direct",
+                _Node("Normals", _array(normals.ravel().astype("<f8"))),
+            )
+        )
+    if uvs is not None:
+        elements.append(
+            _layer_element(
+                "LayerElementUV",
+                "ByPolygonVertex",
+                "IndexToDirect",
+                _Node("UV", _array(uvs.ravel().astype("<f8"))),
+                _Node("UVIndex", _array(np.asarray(faces).ravel().astype("<i4"))),
+            )
+        )
+    if has_material:
+        materials = _Node("Materials", _array(np.zeros(1, "<i4")))
+        elements.append(_layer_element("LayerElementMaterial", "AllSame", "IndexToDirect", materials))
+    layer = [
+        _Node("LayerElement", children=[_Node("Type", _text(e.name.decode())), _Node("TypedIndex", _i32(0))])
+        for e in elements
+    ]
     geometry_id, model_id, skin_id = new_id(), new_id(), new_id()
     nodes = [
         _Node(
             "Geometry",
             _i64(geometry_id),
-            _object_name("body", "Geometry"),
+            _object_name(name, "Geometry"),
             _text("Mesh"),
             children=[
                 _Node("GeometryVersion", _i32(124)),
-                _Node("Vertices", _array(np.concatenate(points).ravel().astype("<f8"))),
-                _Node("PolygonVertexIndex", _array(np.concatenate(polygons).astype("<i4"))),
-                _Node(
-                    "LayerElementNormal",
-                    _i32(0),
-                    children=[
-                        _Node("Version", _i32(101)),
-                        _Node("Name", _text("")),
-                        _Node("MappingInformationType", _text("ByVertice")),
-                        _Node("ReferenceInformationType", _text("Direct")),
-                        _Node("Normals", _array(np.concatenate(normals).ravel().astype("<f8"))),
-                    ],
-                ),
-                _Node(
-                    "Layer",
-                    _i32(0),
-                    children=[
-                        _Node("Version", _i32(100)),
-                        _Node(
-                            "LayerElement",
-                            children=[
-                                _Node("Type", _text("LayerElementNormal")),
-                                _Node("TypedIndex", _i32(0)),
-                            ],
-                        ),
-                    ],
-                ),
+                _Node("Vertices", _array(np.asarray(points).ravel().astype("<f8"))),
+                _Node("PolygonVertexIndex", _array(polygons.ravel().astype("<i4"))),
+                *elements,
+                _Node("Layer", _i32(0), children=[_Node("Version", _i32(100)), *layer]),
             ],
         ),
         _Node(
             "Model",
             _i64(model_id),
-            _object_name("body", "Model"),
+            _object_name(name, "Model"),
             _text("Mesh"),
             children=[
                 _Node("Version", _i32(232)),
@@ -426,7 +449,7 @@ def _body(
         _Node(
             "Deformer",
             _i64(skin_id),
-            _object_name("body", "Deformer"),
+            _object_name(name, "Deformer"),
             _text("Skin"),
             children=[
                 _Node("Version", _i32(101)),
@@ -437,28 +460,180 @@ def _body(
     connect("OO", geometry_id, model_id)
     connect("OO", model_id, 0)
     connect("OO", skin_id, geometry_id)
-    for j, vertices in clusters:
+    for influence in influences:
         cluster_id = new_id()
-        cluster = _object_name(names[j], "SubDeformer")
         nodes.append(
             _Node(
                 "Deformer",
                 _i64(cluster_id),
-                cluster,
+                _object_name(names[influence.joint], "SubDeformer"),
                 _text("Cluster"),
                 children=[
                     _Node("Version", _i32(100)),
                     _Node("UserData", _text(""), _text("")),
-                    _Node("Indexes", _array(vertices.astype("<i4"))),
-                    _Node("Weights", _array(np.ones(len(vertices), "<f8"))),
-                    _Node("Transform", _matrix(np.linalg.inv(world_rest[j]))),
-                    _Node("TransformLink", _matrix(world_rest[j])),
+                    _Node("Indexes", _array(influence.vertices.astype("<i4"))),
+                    _Node("Weights", _array(influence.weights.astype("<f8"))),
+                    _Node("Transform", _matrix(np.linalg.inv(influence.bind))),
+                    _Node("TransformLink", _matrix(influence.bind)),
                 ],
             )
         )
         connect("OO", cluster_id, skin_id)
-        connect("OO", model_ids[j], cluster_id)
+        connect("OO", model_ids[influence.joint], cluster_id)
     return nodes, model_id
+
+
+def _body(
+    proxies: Mapping[str, trimesh.Trimesh],
+    names: Sequence[str],
+    world_rest: FloatArray,
+    file_from_world: FloatArray,
+    model_ids: Sequence[int],
+    new_id: Callable[[], int],
+    connect: Callable[..., None],
+) -> tuple[list[_Node], list[int]]:
+    """The body (module docstring): every proxy in one mesh, a cluster of weight one per proxy."""
+    unknown = sorted(set(proxies) - set(names))
+    if unknown:
+        raise FormatError(f"proxy meshes for joints the skeleton lacks: {', '.join(unknown)}")
+    points, normals, faces, influences = [], [], [], []
+    start = 0
+    rotation = file_from_world / np.linalg.norm(file_from_world[:, 0])
+    for joint, mesh in proxies.items():
+        j = names.index(joint)
+        placed = world_rest[j, :3, :3]
+        local = np.asarray(mesh.vertices, dtype=np.float64) @ file_from_world.T
+        points.append(local @ placed.T + world_rest[j, :3, 3])
+        normals.append(np.asarray(mesh.vertex_normals, dtype=np.float64) @ rotation.T @ placed.T)
+        faces.append(np.asarray(mesh.faces, dtype=np.int64) + start)
+        vertices = np.arange(start, start + len(mesh.vertices))
+        influences.append(_Influence(j, vertices, np.ones(len(vertices)), world_rest[j]))
+        start += len(mesh.vertices)
+    nodes, model_id = _mesh(
+        "body",
+        np.concatenate(points),
+        np.concatenate(faces),
+        np.concatenate(normals),
+        None,
+        False,
+        influences,
+        (names, model_ids),
+        new_id,
+        connect,
+    )
+    return nodes, [model_id]
+
+
+def _rig_meshes(
+    meshes: RigMeshes,
+    names: Sequence[str],
+    model_ids: Sequence[int],
+    new_id: Callable[[], int],
+    connect: Callable[..., None],
+) -> tuple[list[_Node], list[int]]:
+    """A glTF rig's meshes (``meshes.RigMeshes`` in the file's frame), each a mesh whose clusters
+    are the joints it has weight on, bound at the rig's bind transforms, with its material:
+    a Lambert of the base colour, its image embedded in a ``Video``'s ``Content``."""
+    order = meshes.joint_order(tuple(names))
+    nodes: list[_Node] = []
+    mesh_ids: list[int] = []
+    material_ids = [new_id() for _ in meshes.materials]
+    texture_ids = [new_id() for _ in meshes.images]
+    for image, texture_id in zip(meshes.images, texture_ids, strict=True):
+        video_id, file_name = new_id(), f"{image.name}{image.suffix}"
+        nodes.append(
+            _Node(
+                "Video",
+                _i64(video_id),
+                _object_name(image.name, "Video"),
+                _text("Clip"),
+                children=[
+                    _Node("Type", _text("Clip")),
+                    _properties(_p("Path", "KString", "XRefUrl", "", _text(file_name))),
+                    _Node("UseMipMap", _i32(0)),
+                    _Node("Filename", _text(file_name)),
+                    _Node("RelativeFilename", _text(file_name)),
+                    _Node("Content", _raw(image.data)),
+                ],
+            )
+        )
+        nodes.append(
+            _Node(
+                "Texture",
+                _i64(texture_id),
+                _object_name(image.name, "Texture"),
+                _text(""),
+                children=[
+                    _Node("Type", _text("TextureVideoClip")),
+                    _Node("Version", _i32(202)),
+                    _Node("TextureName", _object_name(image.name, "Texture")),
+                    _Node("Media", _object_name(image.name, "Video")),
+                    _Node("FileName", _text(file_name)),
+                    _Node("RelativeFilename", _text(file_name)),
+                    _Node("ModelUVTranslation", _f64(0.0), _f64(0.0)),
+                    _Node("ModelUVScaling", _f64(1.0), _f64(1.0)),
+                    _Node("Texture_Alpha_Source", _text("None")),
+                    _Node("Cropping", _i32(0), _i32(0), _i32(0), _i32(0)),
+                ],
+            )
+        )
+        connect("OO", video_id, texture_id)
+    for material, material_id in zip(meshes.materials, material_ids, strict=True):
+        red, green, blue, alpha = material.base_color
+        nodes.append(
+            _Node(
+                "Material",
+                _i64(material_id),
+                _object_name(material.name, "Material"),
+                _text(""),
+                children=[
+                    _Node("Version", _i32(102)),
+                    _Node("ShadingModel", _text("lambert")),
+                    _Node("MultiLayer", _i32(0)),
+                    _properties(
+                        _p("DiffuseColor", "Color", "", "A", _f64(red), _f64(green), _f64(blue)),
+                        _p("DiffuseFactor", "Number", "", "A", _f64(1.0)),
+                        _p("TransparencyFactor", "Number", "", "A", _f64(1.0 - alpha)),
+                    ),
+                ],
+            )
+        )
+        if material.image is not None:
+            connect("OP", texture_ids[material.image], material_id, "DiffuseColor")
+    for mesh in meshes.meshes:
+        influences = []
+        for k in np.unique(mesh.joints[mesh.weights > 0.0]):
+            weights = np.where(mesh.joints == k, mesh.weights, 0.0).sum(axis=1)
+            vertices = np.flatnonzero(weights > 0.0)
+            influences.append(_Influence(int(order[k]), vertices, weights[vertices], meshes.bind[k]))
+        mesh_nodes, mesh_id = _mesh(
+            mesh.name,
+            mesh.points,
+            mesh.faces,
+            mesh.normals,
+            mesh.uvs,
+            mesh.material is not None,
+            influences,
+            (names, model_ids),
+            new_id,
+            connect,
+        )
+        nodes += mesh_nodes
+        mesh_ids.append(mesh_id)
+        if mesh.material is not None:
+            connect("OO", material_ids[mesh.material], mesh_id)
+    return nodes, mesh_ids
+
+
+def _rig_meshes_in_file(rig: Path, names: Sequence[str], up: str, metres_per_unit: float) -> RigMeshes:
+    """The glTF rig's meshes in the file's axes and units, refused where its joints are not ``names``."""
+    meshes = gltf.read_meshes(rig)
+    if sorted(meshes.joint_names) != sorted(names):
+        raise FormatError(
+            f"rig {rig}: its skin's joints ({len(meshes.joint_names)}) are not the clip's "
+            f"({len(names)}): retarget onto this rig first"
+        )
+    return meshes.reframed(R_WORLD_FILE[up].T, 1.0 / metres_per_unit)
 
 
 def dumps(
@@ -469,10 +644,14 @@ def dumps(
     metres_per_unit: float | None = None,
     rotation_order: str = "XYZ",
     proxies: Mapping[str, trimesh.Trimesh] | None = None,
+    rig: Path | None = None,
     name: str = "Take 001",
 ) -> bytes:
     """The clip as a binary FBX file's bytes; ``target`` "unity" or "unreal", ``proxies`` meshes in
-    link frames keyed by joint name (module docstring)."""
+    link frames keyed by joint name, or ``rig`` a .gltf/.glb rig (the clip retargeted onto it)
+    whose meshes, skin and materials the file carries (module docstring)."""
+    if proxies and rig is not None:
+        raise ConfigError("give proxies or a rig, not both: a rig brings its own meshes")
     if target not in TARGETS:
         raise ConfigError(f"FBX target must be one of {', '.join(TARGETS)}, got {target!r}")
     order = rotation_order.upper()
@@ -543,12 +722,20 @@ def dumps(
         connect("OO", attribute_id, model_ids[j])
         connect("OO", model_ids[j], 0 if parents[j] < 0 else model_ids[parents[j]])
 
-    bound = list(zip(model_ids, world_rest, strict=True))
+    bind = world_rest
+    mesh_ids: list[int] = []
     if proxies:
         file_from_world = R_WORLD_FILE[up].T / metres_per_unit
-        body, body_id = _body(proxies, names, world_rest, file_from_world, model_ids, new_id, connect)
+        body, mesh_ids = _body(proxies, names, world_rest, file_from_world, model_ids, new_id, connect)
         objects += body
-        bound.append((body_id, np.eye(4)))
+    elif rig is not None:
+        meshes = _rig_meshes_in_file(Path(rig), names, up, metres_per_unit)
+        bind = world_rest.copy()
+        bind[meshes.joint_order(names)] = meshes.bind
+        carried, mesh_ids = _rig_meshes(meshes, names, model_ids, new_id, connect)
+        objects += carried
+    # The bind pose: each joint where its clusters bind it, each mesh at the origin.
+    bound = [*zip(model_ids, bind, strict=True), *((mesh_id, np.eye(4)) for mesh_id in mesh_ids)]
     pose_nodes = [
         _Node("PoseNode", children=[_Node("Node", _i64(model_id)), _Node("Matrix", _matrix(T))])
         for model_id, T in bound
@@ -625,17 +812,7 @@ def dumps(
     for j in range(n_joints):
         animate(j, "Lcl Rotation", "R", angles[:, j])
 
-    counts = {
-        "Model": n_joints,
-        "NodeAttribute": n_joints,
-        "Pose": 1,
-        "AnimationStack": 1,
-        "AnimationLayer": 1,
-        "AnimationCurveNode": n_joints + 1,
-        "AnimationCurve": 3 * (n_joints + 1),
-    }
-    if proxies:
-        counts |= {"Model": n_joints + 1, "Geometry": 1, "Deformer": 1 + len(proxies)}
+    counts = Counter(node.name.decode() for node in objects)
     definitions = _Node(
         "Definitions",
         children=[

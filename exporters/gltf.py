@@ -38,6 +38,7 @@ from physcap.errors import ConfigError, FormatError
 from physcap.records import Clip, Skeleton
 
 from .axes import R_WORLD_FILE, from_file, json_text, proxies_in_bind_pose, rest_matrices, to_file
+from .meshes import Image, Material, RigMeshes, SkinnedMesh
 from .timing import GRID_TOLERANCE, frame_timing
 
 if TYPE_CHECKING:
@@ -51,6 +52,7 @@ _COMPONENT_TYPES = {
     np.dtype("<u2"): 5123,
     np.dtype("<u4"): 5125,
 }  # float32, unsigned byte, short, int
+_COMPONENT_DTYPES = {5120: "i1", 5121: "u1", 5122: "<i2", 5123: "<u2", 5125: "<u4", 5126: "<f4"}
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963  # bufferView targets: vertex data, indices
 _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
 _GLB_MAGIC, _JSON_CHUNK, _BIN_CHUNK = 0x46546C67, 0x4E4F534A, 0x004E4942
@@ -254,9 +256,7 @@ def _rig_document(clip: Clip, rig: Path, name: str) -> tuple[dict, bytes]:
     rig = Path(rig)
     data, resource = _file(rig)
     try:
-        document, glb_bin = (
-            _split_glb(data) if data[:4] == struct.pack("<I", _GLB_MAGIC) else (_json(data), None)
-        )
+        document, glb_bin = _split(data)
         return _animate_rig(document, _Buffers(document, glb_bin, resource), resource, clip, name)
     except FormatError as exc:
         raise FormatError(f"rig {rig}: {exc}") from exc
@@ -397,6 +397,11 @@ def _split_glb(data: bytes) -> tuple[dict, bytes | None]:
     return _json(chunks[_JSON_CHUNK]), chunks.get(_BIN_CHUNK)
 
 
+def _split(data: bytes) -> tuple[dict, bytes | None]:
+    """The JSON document of a ``.glb`` or ``.gltf`` file's bytes and its binary chunk (if any)."""
+    return _split_glb(data) if data[:4] == struct.pack("<I", _GLB_MAGIC) else (_json(data), None)
+
+
 def _json(data: bytes) -> dict:
     try:
         document = json.loads(data)
@@ -428,21 +433,33 @@ class _Buffers:
                 self.buffers.append(resource(unquote(uri)))
 
     def read(self, index: int) -> FloatArray:
-        """Accessor ``index`` as float64 (count, width)."""
+        """Accessor ``index`` as float64 (count, width); float accessors only."""
+        if self.document["accessors"][index].get("componentType") != _FLOAT:
+            raise FormatError(f"accessor {index}: only float accessors are read here")
+        return self.elements(index).astype(np.float64)
+
+    def elements(self, index: int) -> NDArray:
+        """Accessor ``index`` (count, width) in its own component type, or as float64 in 0..1
+        (-1..1 signed) where it is normalized; dense accessors only."""
         accessor = self.document["accessors"][index]
-        if accessor.get("componentType") != _FLOAT or "sparse" in accessor:
-            raise FormatError(f"accessor {index}: only dense float accessors are read")
+        if "sparse" in accessor or "bufferView" not in accessor:
+            raise FormatError(f"accessor {index}: only dense accessors are read")
+        dtype = np.dtype(_COMPONENT_DTYPES[accessor["componentType"]])
         width = _WIDTH[accessor["type"]]
         count = accessor["count"]
         view = self.document["bufferViews"][accessor["bufferView"]]
         start = view.get("byteOffset", 0) + accessor.get("byteOffset", 0)
-        stride = view.get("byteStride", 4 * width)
+        stride = view.get("byteStride", dtype.itemsize * width)
         raw = self.buffers[view["buffer"]]
-        end = start + stride * (count - 1) + 4 * width
+        end = start + stride * (count - 1) + dtype.itemsize * width
         if end > len(raw):
             raise FormatError(f"accessor {index} runs past the end of its buffer")
-        rows = np.ndarray((count, width), dtype="<f4", buffer=raw, offset=start, strides=(stride, 4))
-        return rows.astype(np.float64)
+        rows = np.ndarray(
+            (count, width), dtype=dtype, buffer=raw, offset=start, strides=(stride, dtype.itemsize)
+        )
+        if accessor.get("normalized") and dtype.kind in "iu":
+            return np.maximum(rows / np.iinfo(dtype).max, -1.0)
+        return rows.copy()
 
 
 def _node_matrix(node: Mapping) -> FloatArray:
@@ -482,10 +499,7 @@ def _sample(
 
 def loads(data: bytes, *, resource: Callable[[str], bytes] | None = None) -> Clip:
     """Parse a ``.glb`` file or ``.gltf`` JSON; ``resource(uri)`` returns external buffers."""
-    if data[:4] == struct.pack("<I", _GLB_MAGIC):
-        document, glb_bin = _split_glb(data)
-    else:
-        document, glb_bin = _json(data), None
+    document, glb_bin = _split(data)
 
     def missing(uri: str) -> bytes:
         raise FormatError(f"glTF refers to the external buffer {uri!r}; read the file with gltf.read")
@@ -623,3 +637,131 @@ def read(path: Path) -> Clip:
         return loads(data, resource=resource)
     except FormatError as exc:
         raise FormatError(f"{path}: {exc}") from exc
+
+
+# -- a rig's meshes, for other formats ---------------------------------------------------------
+
+_CARRIED_IMAGES = {"image/png": ".png", "image/jpeg": ".jpg"}  # what USD and FBX readers all take
+
+
+def read_meshes(path: Path) -> RigMeshes:
+    """The meshes a ``.gltf``/``.glb`` rig skins to its first skin (the skeleton ``read`` reads),
+    with their base colour materials and images, in our world (``meshes.RigMeshes``): for
+    writing the rig's character in another format. Positions, normals, the base colour
+    texture's UV set, every JOINTS_n/WEIGHTS_n set and the base colour (factor and texture) are
+    carried; other material maps and vertex colours are not. A mesh node not skinned to that
+    skin, a primitive that is not triangles, morph targets or an image that is not PNG or JPEG
+    raise a FormatError naming it: nothing is carried wrong."""
+    path = Path(path)
+    data, resource = _file(path)
+    try:
+        document, glb_bin = _split(data)
+        return _rig_meshes(document, _Buffers(document, glb_bin, resource), resource)
+    except FormatError as exc:
+        raise FormatError(f"rig {path}: {exc}") from exc
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise FormatError(f"rig {path}: malformed glTF ({type(exc).__name__}: {exc})") from exc
+
+
+def _rig_meshes(document: dict, buffers: _Buffers, resource: Callable[[str], bytes]) -> RigMeshes:
+    order, names, _, _ = _skeleton_nodes(document)
+    skin = document["skins"][0]
+    name_of = dict(zip(order, names, strict=True))
+    joint_names = tuple(name_of[int(j)] for j in skin["joints"])
+    if "inverseBindMatrices" in skin:
+        inverse_bind = np.swapaxes(buffers.read(skin["inverseBindMatrices"]).reshape(-1, 4, 4), -1, -2)
+    else:  # glTF's default: identities
+        inverse_bind = np.tile(np.eye(4), (len(joint_names), 1, 1))
+    images: dict[int, int] = {}  # glTF image -> our image
+    carried: list[Image] = []
+    materials = []
+    for k, material in enumerate(document.get("materials", [])):
+        pbr = material.get("pbrMetallicRoughness", {})
+        texture = pbr.get("baseColorTexture")
+        image = None
+        if texture is not None:
+            source = document["textures"][texture["index"]].get("source")
+            if source is None:
+                raise FormatError(f"material {k}'s base colour texture has no PNG or JPEG source image")
+            if source not in images:
+                images[source] = len(carried)
+                carried.append(_carried_image(document, buffers, resource, source))
+            image = images[source]
+        color = tuple(float(c) for c in pbr.get("baseColorFactor", (1.0, 1.0, 1.0, 1.0)))
+        materials.append(Material(material.get("name") or f"material_{k}", color, image))  # type: ignore[arg-type]
+    meshes = []
+    for node in document["nodes"]:
+        if "mesh" not in node:
+            continue
+        mesh = document["meshes"][node["mesh"]]
+        label = mesh.get("name") or node.get("name") or f"mesh_{node['mesh']}"
+        if node.get("skin") != 0:
+            raise FormatError(
+                f"mesh {label!r} is not skinned to the rig's skin: only skinned meshes are carried "
+                "into another format (write .glb to keep it)"
+            )
+        if "weights" in mesh or any("targets" in p for p in mesh["primitives"]):
+            raise FormatError(f"mesh {label!r} has morph targets, which only glTF output carries")
+        for k, primitive in enumerate(mesh["primitives"]):
+            part = label if len(mesh["primitives"]) == 1 else f"{label}_{k}"
+            meshes.append(_skinned_primitive(document, buffers, primitive, part, len(joint_names)))
+    if not meshes:
+        raise FormatError("it has no skinned mesh to carry")
+    in_file = RigMeshes(
+        joint_names, np.linalg.inv(inverse_bind), tuple(meshes), tuple(materials), tuple(carried)
+    )
+    return in_file.reframed(R_WORLD_FILE["y"], 1.0)
+
+
+def _skinned_primitive(
+    document: dict, buffers: _Buffers, primitive: dict, name: str, n_joints: int
+) -> SkinnedMesh:
+    if primitive.get("mode", 4) != 4:
+        raise FormatError(f"mesh {name!r}: primitive mode {primitive['mode']} is not triangles (4)")
+    attributes = primitive["attributes"]
+    points = buffers.read(attributes["POSITION"])
+    sets = range(sum(1 for key in attributes if key.startswith("JOINTS_")))
+    if not sets:
+        raise FormatError(f"mesh {name!r} has no JOINTS_0: it is not skinned")
+    joints = np.concatenate([buffers.elements(attributes[f"JOINTS_{s}"]) for s in sets], axis=1)
+    weights = np.concatenate([buffers.elements(attributes[f"WEIGHTS_{s}"]) for s in sets], axis=1)
+    if joints.max() >= n_joints:
+        raise FormatError(f"mesh {name!r}: a joint index is past the skin's {n_joints} joints")
+    if "indices" in primitive:
+        faces = buffers.elements(primitive["indices"]).astype(np.int64).reshape(-1, 3)
+    else:
+        faces = np.arange(len(points)).reshape(-1, 3)
+    material = primitive.get("material")
+    uvs = None
+    if material is not None:
+        texture = document["materials"][material].get("pbrMetallicRoughness", {}).get("baseColorTexture")
+        uv_set = f"TEXCOORD_{texture.get('texCoord', 0)}" if texture else None
+        if uv_set in attributes:
+            uv = buffers.elements(attributes[uv_set]).astype(np.float64)
+            uvs = np.stack([uv[:, 0], 1.0 - uv[:, 1]], axis=1)  # glTF's v runs down the image
+    return SkinnedMesh(
+        name=name,
+        points=points,
+        faces=faces,
+        joints=joints.astype(np.int64),
+        weights=weights.astype(np.float64),
+        normals=buffers.read(attributes["NORMAL"]) if "NORMAL" in attributes else None,
+        uvs=uvs,
+        material=material,
+    )
+
+
+def _carried_image(document: dict, buffers: _Buffers, resource: Callable[[str], bytes], index: int) -> Image:
+    image = document["images"][index]
+    if "uri" in image:
+        data, mime_type = _image(image["uri"], resource)
+        from_file = not image["uri"].startswith("data:")
+        name = image.get("name") or (Path(unquote(image["uri"])).stem if from_file else f"image_{index}")
+    else:
+        view = document["bufferViews"][image["bufferView"]]
+        start = view.get("byteOffset", 0)
+        data = buffers.buffers[view["buffer"]][start : start + view["byteLength"]]
+        mime_type, name = image.get("mimeType"), image.get("name") or f"image_{index}"
+    if mime_type not in _CARRIED_IMAGES:
+        raise FormatError(f"image {name!r} is {mime_type}: only PNG and JPEG are carried into other formats")
+    return Image(name, data, _CARRIED_IMAGES[mime_type])

@@ -34,16 +34,19 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdSkel, Vt
 
 from physcap.arrays import FloatArray
 from physcap.errors import ConfigError, FormatError
 from physcap.geometry import matrix_to_quat, quat_to_matrix
 from physcap.records import Clip, Skeleton
 
-from .axes import R_WORLD_FILE, from_file, proxies_in_bind_pose, rest_matrices, to_file
+from . import gltf
+from .axes import R_WORLD_FILE, check_units, from_file, proxies_in_bind_pose, rest_matrices, to_file
+from .meshes import Material, RigMeshes
 from .timing import frame_timing
 
+GLTF_SUFFIXES = (".gltf", ".glb")
 _UP_TOKENS = {"y": UsdGeom.Tokens.y, "z": UsdGeom.Tokens.z}
 _SCALE_TOLERANCE = 1e-4
 _NOT_IN_IDENTIFIERS = re.compile(r"[^A-Za-z0-9_]")
@@ -199,6 +202,116 @@ def _rig_stage(clip: Clip, rig: Path, name: str) -> Usd.Stage:
     return stage
 
 
+def _gltf_rig_stage(
+    clip: Clip, rig: Path, up: str, metres_per_unit: float, name: str
+) -> tuple[Usd.Stage, dict[str, bytes]]:
+    """A stage of the clip whose skeleton skins the glTF rig's meshes (``_add_rig_meshes``), and
+    the rig's images by the file-name suffix they are written under, beside the file."""
+    meshes = gltf.read_meshes(rig)
+    names = clip.skeleton.names
+    if sorted(meshes.joint_names) != sorted(names):
+        raise FormatError(
+            f"rig {rig}: its skin's joints ({len(meshes.joint_names)}) are not the clip's "
+            f"({len(names)}): retarget onto this rig first"
+        )
+    stage = Usd.Stage.CreateInMemory()
+    _build_stage(stage, clip, up, metres_per_unit, None, name)
+    suffixes: list[str] = []
+    for image in meshes.images:
+        suffix, n = f"_{prim_name(image.name)}", 1
+        while suffix + image.suffix in suffixes:
+            suffix, n = f"_{prim_name(image.name)}_{n}", n + 1
+        suffixes.append(suffix + image.suffix)
+    R_world_file = check_units(up, metres_per_unit)
+    in_file = meshes.reframed(R_world_file.T, 1.0 / metres_per_unit)
+    _add_rig_meshes(stage, in_file, names, [f"./{name}{suffix}" for suffix in suffixes])
+    return stage, {suffix: image.data for suffix, image in zip(suffixes, meshes.images, strict=True)}
+
+
+def _add_rig_meshes(
+    stage: Usd.Stage, meshes: RigMeshes, names: tuple[str, ...], image_paths: list[str]
+) -> None:
+    """The rig's meshes under ``Meshes``, each bound to the skeleton with its joint indices and
+    weights (vertex primvars of its influences per vertex) and an identity ``geomBindTransform``
+    (glTF's bind space is the mesh's own); the skeleton's ``bindTransforms`` the rig's bind
+    matrices; its materials as UsdPreviewSurface under ``Materials``, a base colour texture
+    read at the ``st`` primvar."""
+    root = stage.GetDefaultPrim().GetPath()
+    skel = UsdSkel.Skeleton(stage.GetPrimAtPath(root.AppendChild("Skeleton")))
+    order = meshes.joint_order(names)
+    bind = np.tile(np.eye(4), (len(names), 1, 1))
+    bind[order] = meshes.bind
+    skel.GetBindTransformsAttr().Set(_usd_matrices(bind))
+    materials = [
+        _preview_material(stage, root.AppendChild("Materials"), material, image_paths)
+        for material in meshes.materials
+    ]
+    scope = UsdGeom.Scope.Define(stage, root.AppendChild("Meshes"))
+    for mesh in meshes.meshes:
+        path, n = scope.GetPath().AppendChild(prim_name(mesh.name)), 1
+        while stage.GetPrimAtPath(path):
+            path, n = scope.GetPath().AppendChild(f"{prim_name(mesh.name)}_{n}"), n + 1
+        usd_mesh = UsdGeom.Mesh.Define(stage, path)
+        points = np.asarray(mesh.points, dtype=np.float32)
+        usd_mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
+        counts = np.full(len(mesh.faces), 3, dtype=np.int32)
+        usd_mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(counts))
+        usd_mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(mesh.faces.astype(np.int32).ravel()))
+        usd_mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        usd_mesh.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(np.stack([points.min(axis=0), points.max(axis=0)])))
+        if mesh.normals is not None:
+            usd_mesh.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(mesh.normals.astype(np.float32)))
+            usd_mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+        if mesh.uvs is not None:
+            st = UsdGeom.PrimvarsAPI(usd_mesh).CreatePrimvar(
+                "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex
+            )
+            st.Set(Vt.Vec2fArray.FromNumpy(mesh.uvs.astype(np.float32)))
+        binding = UsdSkel.BindingAPI.Apply(usd_mesh.GetPrim())
+        binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+        influences = mesh.joints.shape[1]
+        binding.CreateJointIndicesPrimvar(constant=False, elementSize=influences).Set(
+            Vt.IntArray.FromNumpy(order[mesh.joints].astype(np.int32).ravel())
+        )
+        binding.CreateJointWeightsPrimvar(constant=False, elementSize=influences).Set(
+            Vt.FloatArray.FromNumpy(mesh.weights.astype(np.float32).ravel())
+        )
+        binding.CreateGeomBindTransformAttr().Set(Gf.Matrix4d(1.0))
+        if mesh.material is not None:
+            UsdShade.MaterialBindingAPI.Apply(usd_mesh.GetPrim()).Bind(materials[mesh.material])
+
+
+def _preview_material(
+    stage: Usd.Stage, scope: Sdf.Path, material: Material, image_paths: list[str]
+) -> UsdShade.Material:
+    """A UsdPreviewSurface of the base colour: the factor, or the texture scaled by it."""
+    path, n = scope.AppendChild(prim_name(material.name)), 1
+    while stage.GetPrimAtPath(path):
+        path, n = scope.AppendChild(f"{prim_name(material.name)}_{n}"), n + 1
+    usd_material = UsdShade.Material.Define(stage, path)
+    surface = UsdShade.Shader.Define(stage, path.AppendChild("Surface"))
+    surface.CreateIdAttr("UsdPreviewSurface")
+    color = surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f)
+    color.Set(Gf.Vec3f(*material.base_color[:3]))
+    surface.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(material.base_color[3])
+    surface.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
+    usd_material.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
+    if material.image is not None:
+        reader = UsdShade.Shader.Define(stage, path.AppendChild("TexCoords"))
+        reader.CreateIdAttr("UsdPrimvarReader_float2")
+        reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
+        texture = UsdShade.Shader.Define(stage, path.AppendChild("BaseColor"))
+        texture.CreateIdAttr("UsdUVTexture")
+        texture.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(image_paths[material.image])
+        texture.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
+        texture.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*material.base_color))
+        texture.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(
+            reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+        )
+        color.ConnectToSource(texture.CreateOutput("rgb", Sdf.ValueTypeNames.Float3))
+    return usd_material
+
+
 def _stage(
     clip: Clip,
     up: str,
@@ -206,14 +319,17 @@ def _stage(
     proxies: Mapping[str, trimesh.Trimesh] | None,
     name: str,
     rig: Path | None,
-) -> Usd.Stage:
+) -> tuple[Usd.Stage, dict[str, bytes]]:
+    """The stage to write and the files to write beside it (a glTF rig's images)."""
     if rig is None:
         stage = Usd.Stage.CreateInMemory()
         _build_stage(stage, clip, up, metres_per_unit, proxies, name)
-        return stage
+        return stage, {}
     if proxies:
         raise ConfigError("give proxies or a rig, not both: a rig brings its own meshes")
-    return _rig_stage(clip, rig, name)
+    if Path(rig).suffix.lower() in GLTF_SUFFIXES:
+        return _gltf_rig_stage(clip, Path(rig), up, metres_per_unit, name)
+    return _rig_stage(clip, rig, name), {}
 
 
 def _add_proxies(
@@ -248,13 +364,18 @@ def dumps_usda(
     proxies: Mapping[str, trimesh.Trimesh] | None = None,
     name: str = "animation",
     rig: Path | None = None,
-) -> str:
+) -> str | dict[str, bytes]:
     """The clip as ``.usda`` text; ``proxies``: meshes in link frames keyed by joint name;
     ``rig``: a USD file whose skeleton's joints are the clip's (a clip retargeted onto it):
     written is its stage with the clip bound as its skeleton's animation (``up`` and
-    ``metres_per_unit`` are then the rig's)."""
-    stage = _stage(clip, up, metres_per_unit, proxies, name, rig)  # held: the layer lives as long as it
-    return stage.GetRootLayer().ExportToString()
+    ``metres_per_unit`` are then the rig's); or a .gltf/.glb rig, whose meshes the clip's
+    skeleton skins. A rig with images is written as several files: ``{".usda": text, suffix:
+    image}``, each image as ``{name}_{image name}.png`` (or ``.jpg``) beside the file."""
+    stage, images = _stage(
+        clip, up, metres_per_unit, proxies, name, rig
+    )  # held: the layer lives as long as it
+    text = stage.GetRootLayer().ExportToString()
+    return {".usda": text.encode(), **images} if images else text
 
 
 def dumps_usdc(
@@ -265,15 +386,16 @@ def dumps_usdc(
     proxies: Mapping[str, trimesh.Trimesh] | None = None,
     name: str = "animation",
     rig: Path | None = None,
-) -> bytes:
-    """The clip as a ``.usdc`` crate file's bytes (options as ``dumps_usda``)."""
-    stage = _stage(clip, up, metres_per_unit, proxies, name, rig)
+) -> bytes | dict[str, bytes]:
+    """The clip as a ``.usdc`` crate file's bytes (options and images as ``dumps_usda``)."""
+    stage, images = _stage(clip, up, metres_per_unit, proxies, name, rig)
     # The crate writer only writes files: export to a private temporary folder, read it back.
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "clip.usdc"
         if not stage.GetRootLayer().Export(str(path)):
             raise FormatError("USD could not write the .usdc crate")
-        return path.read_bytes()
+        crate = path.read_bytes()
+    return {".usdc": crate, **images} if images else crate
 
 
 def _decompose(T: FloatArray, what: str) -> tuple[FloatArray, FloatArray]:

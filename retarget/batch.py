@@ -10,7 +10,8 @@ Each source's rig is its own skeleton, mapped with ``Options.source_map`` or by
 
 Onto a glTF/GLB rig written as glTF, or a USD rig written as USD (``exporters.keeps_rig``), the
 output is a copy of the rig's file (its meshes, skins, materials and textures, rest pose and
-bind matrices untouched) with the new animation on its own joints; otherwise the rig's skeleton.
+bind matrices untouched) with the new animation on its own joints; a glTF/GLB rig written as
+USD carries its meshes, skin and base colour materials across; otherwise the rig's skeleton.
 """
 
 from __future__ import annotations
@@ -146,13 +147,11 @@ def retarget_file(source: Path, options: Options) -> Result:
         frames, fps = clip.n_frames, clip.fps
         result = retarget_clip(clip, Path(source).stem, target, options.source_map)
         output = Path(options.out_dir) / (Path(source).stem + SUFFIXES[options.format])
-        # A glTF or USD rig written in its own format comes back whole: the user's character moving.
-        if exporters.keeps_rig(output, options.rig):
-            exporters.save(result, output, rig=options.rig)
-        else:
-            exporters.save(
-                result, output, **({"target": options.fbx_target} if options.format == "fbx" else {})
-            )
+        # Where the format can carry the rig's character, it does: the user's character moving.
+        extra: dict[str, object] = {"rig": options.rig} if exporters.keeps_rig(output, options.rig) else {}
+        if options.format == "fbx":
+            extra["target"] = options.fbx_target
+        exporters.save(result, output, **extra)
     except PhyscapError as error:
         return Result(Path(source), None, frames, fps, time.perf_counter() - start, str(error))
     return Result(Path(source), output, frames, fps, time.perf_counter() - start)

@@ -86,31 +86,42 @@ def matrix(m):
     return T
 
 
-# A skinned mesh: each cluster's vertices as its bone places them on every frame (rigid: weight one).
-skinned, weights = [], []
-meshes = keep(scene.meshes)
-if len(meshes):
-    mesh = keep(meshes[0])
+# Skinned meshes: every vertex, on every frame, where its clusters' bones move it (the sum of
+# weight x bone pose x cluster bind), all meshes in file order; what each mesh holds.
+skinned, weights, mesh_info, per_mesh = [], [], [], []
+for mesh in [keep(m) for m in keep(scene.meshes)]:
     vertices = np.array([tuple(v) for v in keep(mesh.vertices)])
     vertices = np.concatenate([vertices, np.ones((len(vertices), 1))], axis=1)
-    bone_of = np.full(len(vertices), -1)
-    geometry_to_bone = []
-    for c, cluster in enumerate(keep(keep(keep(mesh.skin_deformers)[0]).clusters)):
+    influences = []
+    for cluster in keep(keep(keep(mesh.skin_deformers)[0]).clusters):
         cluster = keep(cluster)
-        bone_of[list(keep(cluster.vertices))] = c
-        weights += list(keep(cluster.weights))
-        geometry_to_bone.append((index[keep(cluster.bone_node).name], matrix(keep(cluster.geometry_to_bone))))
-    for frame in range(n_frames):
-        placed = np.zeros((len(vertices), 3))
-        for c, (bone, to_bone) in enumerate(geometry_to_bone):
-            rows = bone_of == c
-            placed[rows] = (vertices[rows] @ (worlds[frame][bone] @ to_bone).T)[:, :3]
-        skinned.append((placed @ world_from_file.T).tolist())
+        cluster_weights = list(keep(cluster.weights))
+        weights += cluster_weights
+        influences.append((index[keep(cluster.bone_node).name], matrix(keep(cluster.geometry_to_bone)),
+                           np.array(list(keep(cluster.vertices)), dtype=int), np.array(cluster_weights)))
+    info = {"vertices": len(vertices), "faces": mesh.num_faces, "clusters": len(influences)}
+    materials = keep(mesh.materials)
+    if len(materials):
+        diffuse = keep(keep(keep(materials[0]).fbx).diffuse_color)
+        info["diffuse"] = list(tuple(keep(diffuse.value_vec4)))[:3]
+        texture = keep(diffuse.texture)
+        info["texture"] = None if texture is None else bytes(keep(texture.content)).hex()
+    mesh_info.append(info)
+    per_mesh.append((vertices, influences))
+for frame in range(n_frames if per_mesh else 0):
+    placed = []
+    for vertices, influences in per_mesh:
+        moved = np.zeros((len(vertices), 3))
+        for bone, to_bone, rows, cluster_weights in influences:
+            posed = vertices[rows] @ (worlds[frame][bone] @ to_bone).T
+            moved[rows] += cluster_weights[:, None] * posed[:, :3]
+        placed.append(moved)
+    skinned.append((np.concatenate(placed) @ world_from_file.T).tolist())
 with open(sys.argv[2], "w") as out:
     json.dump({"fps": fps, "time_mode": settings.time_mode.name,
                "axes": [int(a) for a in keep(settings.axes)],
                "unit_meters": settings.unit_meters, "names": names, "parents": parents,
-               "bones": len(keep(scene.bones)), "skinned": skinned, "weights": weights,
+               "bones": len(keep(scene.bones)), "skinned": skinned, "weights": weights, "meshes": mesh_info,
                "positions": (positions @ world_from_file.T).tolist()}, out)
 os._exit(0)
 """

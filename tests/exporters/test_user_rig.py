@@ -19,7 +19,7 @@ import pytest
 import trimesh
 from compare import TOLERANCE_M, assert_same_motion
 from physcap.exporters import gltf, usd
-from physcap.retarget.batch import Options, read_clip, retarget_files
+from physcap.retarget.batch import SUFFIXES, Options, read_clip, retarget_files
 from physcap.retarget.mapping import suggest_mapping
 from physcap.retarget.rig import load_rig, rig_from_skeleton
 from physcap.retarget.solve import Retargeter, bind
@@ -164,7 +164,7 @@ def retarget_cli(rig: Path, out: Path, fmt: str) -> Path:
     )
     assert result.exit_code == 0, result.output
     assert "retargeted 1 of 1 clips" in result.output
-    return out / ("16_35.glb" if fmt == "gltf" else "16_35.usda")
+    return out / f"16_35{SUFFIXES[fmt]}"
 
 
 def the_solve(rig: Path) -> Clip:
@@ -270,8 +270,9 @@ def test_a_rig_whose_joints_are_not_the_clips_is_refused(
 def test_keeps_rig_says_which_outputs_carry_a_rig() -> None:
     assert exporters.keeps_rig("a.glb", "rig.gltf") and exporters.keeps_rig("a.gltf", "rig.GLB")
     assert exporters.keeps_rig("a.usda", "rig.usdz") and exporters.keeps_rig("a.usdc", "rig.usd")
-    assert not exporters.keeps_rig("a.usda", "rig.glb") and not exporters.keeps_rig("a.bvh", "rig.bvh")
-    assert not exporters.keeps_rig("a.glb", "rig.toml")
+    assert exporters.keeps_rig("a.usda", "rig.glb") and exporters.keeps_rig("a.fbx", "rig.gltf")
+    assert not exporters.keeps_rig("a.glb", "rig.usda") and not exporters.keeps_rig("a.fbx", "rig.usd")
+    assert not exporters.keeps_rig("a.bvh", "rig.bvh") and not exporters.keeps_rig("a.glb", "rig.toml")
 
 
 def test_a_capture_onto_a_gltf_rig_exports_the_users_character(gltf_rig: Path, tmp_path: Path) -> None:
@@ -282,9 +283,10 @@ def test_a_capture_onto_a_gltf_rig_exports_the_users_character(gltf_rig: Path, t
     (report,) = khronos_validation([exports[0]])
     assert report["issues"]["numErrors"] == 0 and report["info"]["drawCallCount"] == 1
     assert exporters.load(exports[0]).n_frames == result.report["input"]["frames"] == 40
-    # A USD export of a glTF rig has its skeleton only: a rig keeps its meshes in its own format.
+    # A USD export of a glTF rig carries its mesh and texture too (test_rig_meshes).
     stage = Usd.Stage.Open(str(exports[1]))
-    assert not [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
+    assert len([p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]) == 1 and validation_issues(stage) == []
+    assert (tmp_path / "take_skin.png").read_bytes() == texture_png()
 
 
 def test_a_rig_whose_texture_is_missing_fails_that_clip_and_writes_nothing(

@@ -1,0 +1,90 @@
+"""A rig's skinned meshes as plain arrays: what a writer needs to carry a user's character from
+the rig's own format into another one (a glTF rig written as USD or FBX).
+
+Everything is in our Z-up metre world, as clips are; a writer moves it into its file's axes and
+units with ``reframed``, as ``axes.to_file`` moves a clip. Skinning is linear blend skinning in
+the glTF and UsdSkel sense: a point ``p`` of a mesh goes to
+``sum_k weights[v, k] * T_world_joint(t)[joints[v, k]] @ inverse(bind[joints[v, k]]) @ p``,
+``bind`` being each joint's world transform at bind time (the inverse of glTF's inverse bind
+matrix), which may differ from the rest pose of the joint's node.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from physcap.arrays import FloatArray
+
+IntArray = NDArray[np.int64]
+
+
+@dataclass(frozen=True, slots=True)
+class Image:
+    """An image file's bytes: ``suffix`` its extension (``.png``, ``.jpg``)."""
+
+    name: str
+    data: bytes
+    suffix: str
+
+
+@dataclass(frozen=True, slots=True)
+class Material:
+    """A base colour (RGBA, linear, 0..1) and, optionally, the index of the image that it
+    multiplies (sRGB, read at a mesh's ``uvs``)."""
+
+    name: str
+    base_color: tuple[float, float, float, float]
+    image: int | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class SkinnedMesh:
+    """One triangle mesh at bind time. points, normals: (V, 3); faces: (F, 3) vertex indices,
+    counter-clockwise seen from the front; uvs: (V, 2) with v up (origin at the image's bottom
+    left, as USD and FBX have it); joints, weights: (V, K) influences, indices into
+    ``RigMeshes.joint_names``, weights summing to one; material: index into ``RigMeshes.materials``."""
+
+    name: str
+    points: FloatArray
+    faces: IntArray
+    joints: IntArray
+    weights: FloatArray
+    normals: FloatArray | None = None
+    uvs: FloatArray | None = None
+    material: int | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class RigMeshes:
+    """A rig's meshes, the joints they are skinned to (``joint_names``, with ``bind`` (J, 4, 4)
+    each one's world transform at bind time), their materials and images."""
+
+    joint_names: tuple[str, ...]
+    bind: FloatArray
+    meshes: tuple[SkinnedMesh, ...]
+    materials: tuple[Material, ...] = ()
+    images: tuple[Image, ...] = ()
+
+    def reframed(self, R_new_old: FloatArray, scale: float) -> RigMeshes:
+        """The same meshes with every length rotated by ``R_new_old`` and multiplied by
+        ``scale`` (``axes.reframe`` for a clip): points scale and turn, each transform ``T``
+        becomes ``C T C^-1`` with ``C = scale * R_new_old``, so skinning commutes with the change."""
+        C = np.eye(4)
+        C[:3, :3] = scale * R_new_old
+        bind = C @ self.bind @ np.linalg.inv(C)
+        meshes = tuple(
+            replace(
+                mesh,
+                points=scale * mesh.points @ R_new_old.T,
+                normals=None if mesh.normals is None else mesh.normals @ R_new_old.T,
+            )
+            for mesh in self.meshes
+        )
+        return replace(self, bind=bind, meshes=meshes)
+
+    def joint_order(self, names: tuple[str, ...]) -> IntArray:
+        """For each of ``joint_names``, its index in ``names`` (a writer's skeleton order)."""
+        return np.array([names.index(joint) for joint in self.joint_names], dtype=np.int64)

@@ -1,0 +1,311 @@
+"""A glTF/GLB rig's character carried into another format: retargeted onto the skinned rig of
+test_user_rig (the CMU skeleton of 02_01, a cylinder per bone, an armature node, a texture),
+here with every vertex blended between its bone's joint and that joint's parent, and written as
+USD or FBX, the output skins the rig's mesh with the new motion where glTF skinning of the same
+motion puts it (pygltflib's view of the .glb the CLI writes), its joints where the solve puts
+them, with the rig's bind matrices and its texture. USD is read by UsdSkel and UsdValidation,
+FBX by ufbx (in a process of its own, test_fbx) and, where installed, Blender's importer.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+from compare import TOLERANCE_M
+from physcap.exporters.axes import R_WORLD_FILE
+from pxr import Usd, UsdGeom, UsdShade, UsdSkel
+from test_fbx import TARGETS, assert_reads_back, blender_import
+from test_gltf import PygltflibFile, khronos_validation
+from test_usd import usdskel_world_positions, validation_issues
+from test_user_rig import (  # noqa: F401  (fixtures)
+    bones,
+    gltf_rig,
+    retarget_cli,
+    skeleton_clip,
+    texture_png,
+    the_solve,
+)
+
+from physcap import exporters
+from physcap.errors import FormatError
+
+# Every test here takes seconds (captures, subprocesses, servers): left out of make test-fast.
+pytestmark = pytest.mark.slow
+
+PARENT_SHARE = 0.3  # each vertex's weight on its bone's parent joint
+
+
+def accessor_span(document: dict, index: int) -> tuple[int, int]:
+    """Where accessor ``index`` lies in the buffer: start and length in bytes (tightly packed)."""
+    accessor = document["accessors"][index]
+    view = document["bufferViews"][accessor["bufferView"]]
+    start = view.get("byteOffset", 0) + accessor.get("byteOffset", 0)
+    return start, view["byteLength"] - accessor.get("byteOffset", 0)
+
+
+@pytest.fixture(scope="module")
+def blended_rig(tmp_path_factory: pytest.TempPathFactory, gltf_rig: Path) -> Path:  # noqa: F811
+    """test_user_rig's glTF rig with each vertex weighted 0.7 to its joint, 0.3 to that joint's parent."""
+    folder = tmp_path_factory.mktemp("blended_rig")
+    document = json.loads(gltf_rig.read_text())
+    buffer = bytearray((gltf_rig.parent / "cmu_rig.bin").read_bytes())
+    (primitive,) = document["meshes"][0]["primitives"]
+    skin_joints = document["skins"][0]["joints"]
+    parent_node = {c: i for i, node in enumerate(document["nodes"]) for c in node.get("children", [])}
+    start, length = accessor_span(document, primitive["attributes"]["JOINTS_0"])
+    joints = np.frombuffer(bytes(buffer[start : start + length]), "u1").reshape(-1, 4).copy()
+    weights = np.zeros(joints.shape, "<f4")
+    weights[:, 0] = 1.0
+    for k, node in enumerate(skin_joints):
+        parent = parent_node.get(node)
+        if parent in skin_joints:
+            rows = joints[:, 0] == k
+            joints[rows, 1] = skin_joints.index(parent)
+            weights[rows, :2] = [1.0 - PARENT_SHARE, PARENT_SHARE]
+    buffer[start : start + length] = joints.tobytes()
+    start, length = accessor_span(document, primitive["attributes"]["WEIGHTS_0"])
+    buffer[start : start + length] = weights.tobytes()
+    (folder / "cmu_rig.gltf").write_text(json.dumps(document))
+    (folder / "cmu_rig.bin").write_bytes(bytes(buffer))
+    (folder / "skin.png").write_bytes(texture_png())
+    (report,) = khronos_validation([folder / "cmu_rig.gltf"])
+    assert report["issues"]["numErrors"] == 0, report["issues"]["messages"]
+    return folder / "cmu_rig.gltf"
+
+
+@pytest.fixture(scope="module")
+def glb_rig(tmp_path_factory: pytest.TempPathFactory, blended_rig: Path) -> Path:
+    """The blended rig as one .glb, its texture in the binary chunk."""
+    document = json.loads(blended_rig.read_text())
+    buffer = (blended_rig.parent / "cmu_rig.bin").read_bytes()
+    image = texture_png()
+    document["bufferViews"].append({"buffer": 0, "byteOffset": len(buffer), "byteLength": len(image)})
+    document["images"] = [{"bufferView": len(document["bufferViews"]) - 1, "mimeType": "image/png"}]
+    buffer += image + b"\0" * (-len(image) % 4)
+    document["buffers"] = [{"byteLength": len(buffer)}]
+    text = json.dumps(document).encode()
+    text += b" " * (-len(text) % 4)
+    path = tmp_path_factory.mktemp("glb_rig") / "cmu_rig.glb"
+    path.write_bytes(
+        struct.pack("<III", 0x46546C67, 2, 28 + len(text) + len(buffer))
+        + struct.pack("<I", len(text))
+        + b"JSON"
+        + text
+        + struct.pack("<I", len(buffer))
+        + b"BIN\0"
+        + buffer
+    )
+    (report,) = khronos_validation([path])
+    assert report["issues"]["numErrors"] == 0, report["issues"]["messages"]
+    return path
+
+
+@pytest.fixture(scope="module", params=["gltf", "glb"])
+def rig(request: pytest.FixtureRequest) -> Path:
+    return request.getfixturevalue(f"{request.param}_rig" if request.param == "glb" else "blended_rig")
+
+
+def glb_skinning(rig: Path, out: Path) -> tuple[np.ndarray, np.ndarray]:
+    """What glTF skinning makes of the motion on the rig: the .glb the CLI writes for it, skinned
+    by pygltflib's view of it: vertices (F, V, 3) and the rig's inverse bind matrices (J, 4, 4),
+    both in the glTF frame."""
+    read = PygltflibFile(retarget_cli(rig, out, "gltf"))
+    skinned, _ = read.skinned_body()
+    inverse_bind = read.accessor(read.document.skins[0].inverseBindMatrices).reshape(-1, 4, 4)
+    return skinned, np.swapaxes(inverse_bind, 1, 2)
+
+
+@pytest.fixture(scope="module")
+def glb_motion(rig: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[np.ndarray, np.ndarray]:
+    return glb_skinning(rig, tmp_path_factory.mktemp("glb_out"))
+
+
+@pytest.fixture(scope="module")
+def blended_motion(blended_rig: Path, tmp_path_factory: pytest.TempPathFactory) -> np.ndarray:
+    """The blended rig's vertices under glTF skinning (F, V, 3), in our world."""
+    skinned, _ = glb_skinning(blended_rig, tmp_path_factory.mktemp("glb_out"))
+    return skinned @ R_WORLD_FILE["y"].T
+
+
+def usdskel_skinned(stage: Usd.Stage, frames: list[int]) -> dict[str, np.ndarray]:
+    """Each mesh's points (len(frames), V, 3) in our world, as UsdSkel skins them at those frames."""
+    cache = UsdSkel.Cache()
+    root = UsdSkel.Root(stage.GetDefaultPrim())
+    cache.Populate(root, Usd.PrimDefaultPredicate)
+    (binding,) = cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate)
+    query = cache.GetSkelQuery(binding.GetSkeleton())
+    codes = sorted(query.GetAnimQuery().GetJointTransformTimeSamples())
+    R_world_file = R_WORLD_FILE[UsdGeom.GetStageUpAxis(stage).lower()]
+    scale = UsdGeom.GetStageMetersPerUnit(stage)
+    out = {}
+    for target in binding.GetSkinningTargets():
+        posed = []
+        for frame in frames:
+            code = Usd.TimeCode(codes[frame])
+            points = target.GetPrim().GetAttribute("points").Get()
+            assert target.ComputeSkinnedPoints(query.ComputeSkinningTransforms(code), points, code)
+            posed.append(np.array(points, dtype=np.float64) * scale @ R_world_file.T)
+        out[target.GetPrim().GetName()] = np.array(posed)
+    return out
+
+
+def test_a_gltf_rig_written_as_usd_is_the_users_character_moving(
+    rig: Path, glb_motion: tuple[np.ndarray, np.ndarray], tmp_path: Path
+) -> None:
+    out = retarget_cli(rig, tmp_path / "out", "usd")
+    solve = the_solve(rig)
+    stage = Usd.Stage.Open(str(out))
+    assert validation_issues(stage) == []
+    assert np.abs(usdskel_world_positions(stage) - solve.world_positions()).max() <= TOLERANCE_M
+    # The rig's mesh, with its influences and its bind matrices.
+    rig_file = PygltflibFile(rig)
+    (primitive,) = rig_file.document.meshes[0].primitives
+    (mesh,) = [UsdGeom.Mesh(p) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
+    assert np.array_equal(
+        np.array(mesh.GetPointsAttr().Get()), rig_file.accessor(primitive.attributes.POSITION)
+    )
+    binding = UsdSkel.BindingAPI(mesh.GetPrim())
+    assert binding.GetJointIndicesPrimvar().GetElementSize() == 4
+    weights = np.array(binding.GetJointWeightsPrimvar().Get()).reshape(-1, 4)
+    assert np.array_equal(weights, rig_file.accessor(primitive.attributes.WEIGHTS_0))
+    skinned, inverse_bind = glb_motion
+    (skeleton_path,) = binding.GetSkeletonRel().GetTargets()
+    skeleton = UsdSkel.Skeleton(stage.GetPrimAtPath(skeleton_path))
+    names = list(skeleton.GetJointNamesAttr().Get())
+    skin_names = [rig_file.document.nodes[j].name for j in rig_file.document.skins[0].joints]
+    bind = np.swapaxes(np.array(skeleton.GetBindTransformsAttr().Get()), 1, 2)[
+        [names.index(n) for n in skin_names]
+    ]
+    assert np.abs(bind @ inverse_bind - np.eye(4)).max() < 1e-6
+    # Its texture beside the file, bound through a UsdPreviewSurface.
+    material, _ = UsdShade.MaterialBindingAPI(mesh.GetPrim()).ComputeBoundMaterial()
+    surface = material.ComputeSurfaceSource()[0]
+    assert surface.GetIdAttr().Get() == "UsdPreviewSurface"
+    texture = surface.GetInput("diffuseColor").GetConnectedSources()[0][0].source
+    file = UsdShade.Shader(texture.GetPrim()).GetInput("file").Get()
+    assert (
+        Path(file.resolvedPath).parent == out.parent and Path(file.resolvedPath).read_bytes() == texture_png()
+    )
+    # UsdSkel skins it where glTF skinning of the same motion puts it.
+    frames = [0, solve.n_frames // 2, solve.n_frames - 1]
+    (posed,) = usdskel_skinned(stage, frames).values()
+    want = skinned[frames] @ R_WORLD_FILE["y"].T
+    error = np.abs(posed - want).max()
+    assert error <= TOLERANCE_M, f"skinned vertices differ by {error * 1e3:.4f} mm"
+
+
+def test_usd_axes_and_units_of_a_gltf_rig(
+    blended_rig: Path, blended_motion: np.ndarray, tmp_path: Path
+) -> None:
+    solve = the_solve(blended_rig)
+    frames = [0, solve.n_frames - 1]
+    for up, metres_per_unit in (("z", 0.01), ("y", 1.0)):
+        path = tmp_path / f"take-{up}.usdc"
+        written = exporters.save(solve, path, rig=blended_rig, up=up, metres_per_unit=metres_per_unit)
+        assert [p.name for p in written] == [path.name, f"take-{up}_skin.png"]
+        stage = Usd.Stage.Open(str(path))
+        assert validation_issues(stage) == []
+        assert UsdGeom.GetStageMetersPerUnit(stage) == metres_per_unit
+        (posed,) = usdskel_skinned(stage, frames).values()
+        assert np.abs(posed - blended_motion[frames]).max() <= TOLERANCE_M
+
+
+def test_a_gltf_rig_written_as_fbx_is_the_users_character_moving(
+    rig: Path, glb_motion: tuple[np.ndarray, np.ndarray], tmp_path: Path
+) -> None:
+    out = retarget_cli(rig, tmp_path / "out", "fbx")
+    solve = the_solve(rig)
+    read = assert_reads_back(out, solve, 120.0, "E120_FPS")  # joints within 0.1 mm on every frame
+    rig_file = PygltflibFile(rig)
+    (primitive,) = rig_file.document.meshes[0].primitives
+    joints = rig_file.accessor(primitive.attributes.JOINTS_0)[
+        rig_file.accessor(primitive.attributes.WEIGHTS_0) > 0
+    ]
+    (mesh,) = read["meshes"]
+    assert mesh == {
+        "vertices": rig_file.document.accessors[primitive.attributes.POSITION].count,
+        "faces": rig_file.document.accessors[primitive.indices].count // 3,
+        "clusters": len(np.unique(joints)),
+        "diffuse": pytest.approx(rig_file.document.materials[0].pbrMetallicRoughness.baseColorFactor[:3]),
+        "texture": texture_png().hex(),
+    }
+    skinned = np.array(read["skinned"])
+    want = glb_motion[0] @ R_WORLD_FILE["y"].T
+    assert skinned.shape == want.shape
+    error = np.abs(skinned - want).max()
+    assert error <= TOLERANCE_M, f"skinned vertices differ by {error * 1e3:.4f} mm"
+
+
+def test_fbx_presets_of_a_gltf_rig(blended_rig: Path, blended_motion: np.ndarray, tmp_path: Path) -> None:
+    solve = the_solve(blended_rig)
+    want = blended_motion
+    for target in TARGETS:
+        path = tmp_path / f"take-{target}.fbx"
+        exporters.save(solve, path, rig=blended_rig, target=target)
+        read = assert_reads_back(path, solve, 120.0, "E120_FPS")
+        assert read["unit_meters"] == pytest.approx(TARGETS[target][1])
+        assert np.abs(np.array(read["skinned"]) - want).max() <= TOLERANCE_M
+
+
+@pytest.mark.skipif(shutil.which("blender") is None, reason="Blender is not installed (optional)")
+def test_blender_imports_the_users_character(
+    glb_rig: Path, blended_motion: np.ndarray, tmp_path: Path
+) -> None:
+    out = retarget_cli(glb_rig, tmp_path / "out", "fbx")
+    result = blender_import(out)
+    solve = the_solve(glb_rig)
+    assert result["fps"] == pytest.approx(120.0) and len(result["frames"]) == solve.n_frames
+    skinned = np.array(result["skinned"])
+    want = blended_motion  # the .glb rig is the blended one in one file
+    assert skinned.shape == want.shape
+    error = np.abs(skinned - want).max()
+    assert error <= TOLERANCE_M, f"Blender's skinned vertices differ by {error * 1e3:.4f} mm"
+
+
+def rewritten(rig: Path, folder: Path, change) -> Path:
+    """A copy of ``rig`` (a .gltf beside its .bin and image) with its document changed by ``change``."""
+    folder.mkdir()
+    document = json.loads(rig.read_text())
+    change(document)
+    for name in ("cmu_rig.bin", "skin.png"):
+        (folder / name).write_bytes((rig.parent / name).read_bytes())
+    (folder / rig.name).write_text(json.dumps(document))
+    return folder / rig.name
+
+
+def test_a_rig_mesh_that_cannot_be_carried_is_refused_and_nothing_written(
+    blended_rig: Path, tmp_path: Path
+) -> None:
+    def morph(document: dict) -> None:
+        primitive = document["meshes"][0]["primitives"][0]
+        primitive["targets"] = [{"POSITION": primitive["attributes"]["POSITION"]}]
+
+    def unskinned(document: dict) -> None:
+        document["nodes"].append({"name": "prop", "mesh": 0})
+
+    def lines(document: dict) -> None:
+        document["meshes"][0]["primitives"][0]["mode"] = 1
+
+    def webp(document: dict) -> None:
+        document["images"] = [{"uri": "data:image/webp;base64,UklGRg=="}]
+
+    solve = the_solve(blended_rig)
+    cases = [
+        (morph, "mesh 'body' has morph targets, which only glTF output carries"),
+        (unskinned, "mesh 'body' is not skinned to the rig's skin"),
+        (lines, "primitive mode 1 is not triangles"),
+        (webp, "image 'image_0' is image/webp: only PNG and JPEG are carried"),
+    ]
+    for k, (change, message) in enumerate(cases):
+        bad = rewritten(blended_rig, tmp_path / f"rig{k}", change)
+        for suffix in (".usda", ".fbx"):
+            path = tmp_path / f"take{k}{suffix}"
+            with pytest.raises(FormatError, match=message) as raised:
+                exporters.save(solve, path, rig=bad)
+            assert "\n" not in str(raised.value) and str(bad) in str(raised.value)
+        assert list(tmp_path.glob(f"take{k}*")) == []
