@@ -34,7 +34,11 @@ Optionally a body (``proxies``: a mesh per joint in that joint's frame, as
 ``Geometry`` holds every proxy placed at the bind pose (with vertex normals), deformed by one
 ``Skin`` with a ``Cluster`` per proxy: its vertices, weight one, bound to its joint
 (``TransformLink`` the joint's bind matrix, ``Transform`` its inverse: the mesh lies at the
-origin), so the body moves rigidly with the skeleton.
+origin), so the body moves rigidly with the skeleton. Or a glTF rig's meshes (``rig``, read by
+``gltf.read_meshes``): a ``Mesh`` model per primitive, laid out the same way, with UVs, a
+``Cluster`` per joint it has weight on, bound at the rig's bind matrices (the ``BindPose`` too),
+and a Lambert ``Material`` of the base colour whose texture's image is embedded (a ``Video``'s
+``Content``).
 
 Read (``read``, ``loads``): the LimbNode models of a binary FBX 7.x file as the skeleton and the
 first take's Lcl Translation and Lcl Rotation curves, each joint's local rotation

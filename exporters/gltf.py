@@ -15,7 +15,9 @@ that file, everything in it kept, with the animation added on its joint nodes.
 Read: the first skin (its joints, their node hierarchy and rest TRS, any transform of the nodes
 above the skeleton folded into the root) and the first animation's translation and rotation
 channels on those joints, resampled onto one time line where channels differ; where the
-animation states its rate, the keys are put back on its whole frames.
+animation states its rate, the keys are put back on its whole frames. ``read_meshes`` reads a
+rig's skinned meshes and base colour materials (``meshes.RigMeshes``), for the writers that
+carry a glTF rig's character into another format.
 """
 
 from __future__ import annotations

@@ -12,7 +12,10 @@ Layout written under the default prim ``/<name>`` (a SkelRoot):
 
 Given a ``rig`` file instead (a USD stage whose skeleton the clip was retargeted onto), the
 output is that stage flattened, everything in it kept, with the clip as a new SkelAnimation
-bound to its skeleton.
+bound to its skeleton. Given a .gltf/.glb rig, the layout above skins the rig's meshes
+(``gltf.read_meshes``): ``Meshes/<mesh>`` bound to the skeleton by per-vertex joint indices and
+weights, the skeleton's ``bindTransforms`` the rig's bind matrices, ``Materials/<material>`` a
+UsdPreviewSurface of the base colour, its texture an image written beside the file.
 
 Time codes are frames of the rate ``timing.frame_timing`` gives (whole numbers where the clip
 takes a nice rate), and ``timeCodesPerSecond`` and ``framesPerSecond`` are that rate: USD holds
