@@ -116,15 +116,15 @@ def check_writable(path: Path | str) -> None:
 
 # The rig files each format can write the user's character into (its encoder's ``rig`` option):
 # a rig in the output's own format comes back as a copy of its file (meshes, skins, materials,
-# textures) with the new animation; a glTF rig in USD or FBX has its meshes, skin and base
-# colour materials carried across (``meshes.RigMeshes``).
-_GLTF_RIGS, _USD_RIGS = (".gltf", ".glb"), (".usd", ".usda", ".usdc", ".usdz")
+# textures) with the new animation; a glTF or FBX rig in another format has its meshes, skin
+# and base colour materials carried across (``meshes.read``).
+_GLTF_RIGS, _USD_RIGS, _FBX_RIGS = (".gltf", ".glb"), (".usd", ".usda", ".usdc", ".usdz"), (".fbx",)
 RIG_FORMATS: dict[str, tuple[str, ...]] = {
-    "gltf": _GLTF_RIGS,
-    "glb": _GLTF_RIGS,
-    "usda": _USD_RIGS + _GLTF_RIGS,
-    "usdc": _USD_RIGS + _GLTF_RIGS,
-    "fbx": _GLTF_RIGS,
+    "gltf": _GLTF_RIGS + _FBX_RIGS,
+    "glb": _GLTF_RIGS + _FBX_RIGS,
+    "usda": _USD_RIGS + _GLTF_RIGS + _FBX_RIGS,
+    "usdc": _USD_RIGS + _GLTF_RIGS + _FBX_RIGS,
+    "fbx": _GLTF_RIGS + _FBX_RIGS,
 }
 
 

@@ -68,10 +68,10 @@ from physcap.errors import ConfigError, FormatError
 from physcap.geometry import quat_multiply
 from physcap.records import Clip, Skeleton
 
-from . import gltf
 from .axes import R_WORLD_FILE, euler_degrees, reframe, rest_matrices, to_file
 from .json_ import FBX_TICKS_PER_SECOND, TIME_MODES
-from .meshes import RigMeshes
+from .meshes import Image, Material, RigMeshes, SkinnedMesh
+from .meshes import read as read_rig_meshes
 from .timing import FrameTiming, frame_timing
 
 if TYPE_CHECKING:
@@ -535,7 +535,7 @@ def _rig_meshes(
     new_id: Callable[[], int],
     connect: Callable[..., None],
 ) -> tuple[list[_Node], list[int]]:
-    """A glTF rig's meshes (``meshes.RigMeshes`` in the file's frame), each a mesh whose clusters
+    """A rig's meshes (``meshes.RigMeshes`` in the file's frame), each a mesh whose clusters
     are the joints it has weight on, bound at the rig's bind transforms, with its material:
     a Lambert of the base colour, its image embedded in a ``Video``'s ``Content``."""
     order = meshes.joint_order(tuple(names))
@@ -630,8 +630,9 @@ def _rig_meshes(
 
 
 def _rig_meshes_in_file(rig: Path, names: Sequence[str], up: str, metres_per_unit: float) -> RigMeshes:
-    """The glTF rig's meshes in the file's axes and units, refused where its joints are not ``names``."""
-    meshes = gltf.read_meshes(rig)
+    """The rig's meshes (``meshes.read``) in the file's axes and units; refused where its joints
+    are not ``names``."""
+    meshes = read_rig_meshes(rig)
     if sorted(meshes.joint_names) != sorted(names):
         raise FormatError(
             f"rig {rig}: its skin's joints ({len(meshes.joint_names)}) are not the clip's "
@@ -1000,7 +1001,11 @@ def loads(data: bytes) -> Clip:
         raise FormatError(f"FBX: malformed document ({type(exc).__name__}: {exc})") from exc
 
 
-def _clip(top: dict[str, _Record]) -> Clip:
+_Link = tuple[str, int, int, str | None]  # a connection: kind, child, parent, property
+
+
+def _graph(top: dict[str, _Record]) -> tuple[dict[str, list[object]], float, dict[int, _Record], list[_Link]]:
+    """A file's settings, metres per unit, objects by id and connections."""
     if "Objects" not in top:
         raise FormatError("FBX has no Objects")
     settings = top["GlobalSettings"].props70() if "GlobalSettings" in top else {}
@@ -1015,8 +1020,30 @@ def _clip(top: dict[str, _Record]) -> Clip:
         )
         for c in (top["Connections"].children if "Connections" in top else [])
     ]
+    return settings, metres_per_unit, objects, links
+
+
+def _object_label(record: _Record) -> str:
+    """An object's own name, without the binary format's ``\x00\x01Class``."""
+    return str(record.properties[1]).split("\x00\x01")[0]
+
+
+def _model_parents(objects: dict[int, _Record], links: list[_Link], models: Sequence[int]) -> dict[int, int]:
+    """Each of ``models``' parent in the scene: the model (or the root, 0) it is connected to;
+    a bone is also connected to the clusters it moves, which are not its parents."""
+    return {
+        child: parent
+        for kind, child, parent, _ in links
+        if kind == "OO"
+        and child in models
+        and (parent == 0 or getattr(objects.get(parent), "name", "") == "Model")
+    }
+
+
+def _clip(top: dict[str, _Record]) -> Clip:
+    settings, metres_per_unit, objects, links = _graph(top)
     models = [i for i, r in objects.items() if r.name == "Model" and r.properties[2] in _SKELETON_TYPES]
-    parent_of = {child: parent for kind, child, parent, _ in links if kind == "OO" and child in models}
+    parent_of = _model_parents(objects, links, models)
     roots = [m for m in models if parent_of.get(m) not in models]
     if len(roots) != 1:
         raise FormatError(f"FBX skeleton: {len(roots)} root LimbNodes; a Skeleton has one root")
@@ -1064,7 +1091,7 @@ def _clip(top: dict[str, _Record]) -> Clip:
     names = []
     for k, model in enumerate(order):
         record = objects[model]
-        names.append(str(record.properties[1]).split("\x00\x01")[0])
+        names.append(_object_label(record))
         props = record.props70()
         if not np.allclose(np.asarray(props.get("Lcl Scaling", [1.0, 1.0, 1.0]), dtype=float), 1.0):
             raise FormatError(f"FBX joint {names[-1]!r} is scaled; a Clip holds rigid joints only")
@@ -1089,3 +1116,254 @@ def read(path: Path) -> Clip:
         return loads(data)
     except FormatError as exc:
         raise FormatError(f"{path}: {exc}") from exc
+
+
+# -- a rig's meshes, for other formats -------------------------------------------------------
+
+_IMAGE_SUFFIXES = {".png": ".png", ".jpg": ".jpg", ".jpeg": ".jpg"}
+
+
+def read_meshes(path: Path) -> RigMeshes:
+    """The skinned meshes of a binary FBX rig (``meshes.RigMeshes``, in our world): each Mesh
+    model's Geometry, triangulated (fans), split where a control point has several normals or
+    UVs, skinned by its Skin's clusters; each joint bound at its cluster's ``TransformLink``
+    (else its BindPose matrix, else its rest pose); the model's first Lambert/Phong
+    ``DiffuseColor`` and its texture's image (embedded ``Content`` or a PNG/JPEG file beside the
+    rig). Each mesh lies where its clusters bind it (``TransformLink * Transform``; the mesh
+    model's own transform is not read, as skinning ignores it). A mesh without a skin or with
+    blend shapes, several materials on one mesh, an image that is not PNG or JPEG, or a skeleton
+    under a transformed node (which ``loads`` does not fold in) raise a FormatError naming it."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise FormatError(f"cannot read {path}: {exc.strerror}") from exc
+    try:
+        return _meshes({record.name: record for record in _records(data)}, path.parent)
+    except FormatError as exc:
+        raise FormatError(f"rig {path}: {exc}") from exc
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError) as exc:
+        raise FormatError(f"rig {path}: malformed FBX ({type(exc).__name__}: {exc})") from exc
+
+
+def _read_matrix(values: object) -> FloatArray:
+    return np.asarray(values, dtype=np.float64).reshape(4, 4).T  # stored column by column
+
+
+def _meshes(top: dict[str, _Record], folder: Path) -> RigMeshes:
+    settings, metres_per_unit, objects, links = _graph(top)
+    joints = [i for i, r in objects.items() if r.name == "Model" and r.properties[2] in _SKELETON_TYPES]
+    if not joints:
+        raise FormatError("FBX has no LimbNode skeleton")
+    children_of: dict[int, list[tuple[int, str | None]]] = {}
+    for _, child, parent, prop in links:
+        children_of.setdefault(parent, []).append((child, prop))
+
+    def linked(parent: int, name: str, subclass: str | None = None, prop: str | None = None) -> list[int]:
+        """The objects called ``name`` (of ``subclass``) connected to ``parent`` (on ``prop``)."""
+        return [
+            child
+            for child, on in children_of.get(parent, [])
+            if child in objects
+            and objects[child].name == name
+            and (subclass is None or objects[child].properties[2] == subclass)
+            and (prop is None or on == prop)
+        ]
+
+    parent_of = _model_parents(objects, links, joints)
+    for above in {parent_of.get(j, 0) for j in joints} - set(joints) - {0}:
+        props = objects[above].props70()
+        moved = any(
+            not np.allclose(np.asarray(props.get(key, [default] * 3), float), default)
+            for key, default in (
+                ("Lcl Translation", 0.0),
+                ("Lcl Rotation", 0.0),
+                ("Lcl Scaling", 1.0),
+                ("PreRotation", 0.0),
+                ("PostRotation", 0.0),
+            )
+        )
+        if moved:
+            raise FormatError(
+                f"its skeleton hangs under {_object_label(objects[above])!r}, whose transform the FBX "
+                "reader does not fold in: apply it to the skeleton first"
+            )
+    bind = _rest_worlds(objects, links, joints)
+    for pose in (r for r in objects.values() if r.name == "Pose"):
+        for node in pose.children:
+            joint = int(node.child("Node").properties[0]) if node.name == "PoseNode" else None
+            if joint in joints:
+                bind[joints.index(joint)] = _read_matrix(node.child("Matrix").properties[0])
+    materials: dict[int, int] = {}  # Material object -> our material
+    images: list[Image] = []
+    carried: list[Material] = []
+    meshes = []
+    for model in (i for i, r in objects.items() if r.name == "Model" and r.properties[2] == "Mesh"):
+        name = _object_label(objects[model])
+        skins = [
+            skin for geometry in linked(model, "Geometry") for skin in linked(geometry, "Deformer", "Skin")
+        ]
+        if not skins:
+            raise FormatError(f"mesh {name!r} has no Skin: only skinned meshes are carried")
+        if any(linked(geometry, "Deformer", "BlendShape") for geometry in linked(model, "Geometry")):
+            raise FormatError(f"mesh {name!r} has blend shapes, which are not carried")
+        (geometry,) = linked(model, "Geometry")
+        influences = []
+        for cluster in linked(skins[0], "Deformer", "Cluster"):
+            record = objects[cluster]
+            (bone,) = [b for b in linked(cluster, "Model") if b in joints]
+            link = _read_matrix(record.child("TransformLink").properties[0])
+            bind[joints.index(bone)] = link
+            indexes, weights = record.child("Indexes"), record.child("Weights")
+            influences.append(
+                (
+                    joints.index(bone),
+                    np.asarray(indexes.properties[0] if indexes else [], dtype=np.int64),
+                    np.asarray(weights.properties[0] if weights else [], dtype=np.float64),
+                    link @ _read_matrix(record.child("Transform").properties[0]),
+                )
+            )
+        material = None
+        for found in linked(model, "Material")[:1]:
+            if found not in materials:
+                materials[found] = len(carried)
+                carried.append(_read_material(objects[found], linked, objects, folder, images))
+            material = materials[found]
+        meshes.append(_skinned_geometry(name, objects[geometry], influences, material))
+    in_file = RigMeshes(
+        tuple(_object_label(objects[j]) for j in joints), bind, tuple(meshes), tuple(carried), tuple(images)
+    )
+    return in_file.reframed(_world_from_file(settings), metres_per_unit)
+
+
+def _rest_worlds(objects: dict[int, _Record], links: list[_Link], joints: list[int]) -> FloatArray:
+    """Each joint's world rest transform (J, 4, 4) in the file's frame, from its Lcl Translation
+    and rest rotation (as ``loads`` reads them) down the LimbNode hierarchy."""
+    parent_of = _model_parents(objects, links, joints)
+    local = np.tile(np.eye(4), (len(joints), 1, 1))
+    for k, joint in enumerate(joints):
+        props = objects[joint].props70()
+        lcl_rest = np.asarray(props.get("Lcl Rotation", [0.0] * 3), float)
+        local[k, :3, :3] = Rotation.from_quat(_local_rotations(props, lcl_rest)).as_matrix()
+        local[k, :3, 3] = np.asarray(props.get("Lcl Translation", [0.0] * 3), float)
+
+    def world(k: int) -> FloatArray:
+        parent = parent_of.get(joints[k])
+        return local[k] if parent not in joints else world(joints.index(parent)) @ local[k]
+
+    return np.array([world(k) for k in range(len(joints))])
+
+
+def _read_material(
+    record: _Record,
+    linked: Callable[..., list[int]],
+    objects: dict[int, _Record],
+    folder: Path,
+    images: list[Image],
+) -> Material:
+    """A material's diffuse colour and (appended to ``images``) its diffuse texture's image."""
+    props = record.props70()
+    red, green, blue = (float(c) for c in props.get("DiffuseColor", [1.0, 1.0, 1.0])[:3])
+    alpha = 1.0 - float(props.get("TransparencyFactor", [0.0])[0])
+    image = None
+    for texture in linked(int(record.properties[0]), "Texture", prop="DiffuseColor")[:1]:
+        videos = linked(texture, "Video")
+        sources = [objects[v] for v in videos] + [objects[texture]]
+        content = next((r.child("Content").properties[0] for r in sources if r.child("Content")), b"")
+        file_name = next(
+            str(r.child(key).properties[0])
+            for r in sources
+            for key in ("RelativeFilename", "FileName", "Filename")
+            if r.child(key) and r.child(key).properties[0]
+        )
+        suffix = _IMAGE_SUFFIXES.get(Path(file_name).suffix.lower())
+        if suffix is None:
+            raise FormatError(f"texture {file_name!r}: only PNG and JPEG images are carried")
+        if not content:
+            try:
+                content = (folder / file_name).read_bytes()
+            except OSError as exc:
+                raise FormatError(f"cannot read the texture {file_name!r}: {exc.strerror}") from exc
+        images.append(Image(Path(file_name).stem, bytes(content), suffix))
+        image = len(images) - 1
+    return Material(_object_label(record), (red, green, blue, alpha), image)
+
+
+def _per_corner(element: _Record | None, values: str, width: int, corners: np.ndarray) -> FloatArray | None:
+    """A layer element's values (normals, UVs) at every polygon corner (C, width)."""
+    if element is None or element.child(values) is None:
+        return None
+    mapping = str(element.child("MappingInformationType").properties[0])
+    reference = str(element.child("ReferenceInformationType").properties[0])
+    data = np.asarray(element.child(values).properties[0], dtype=np.float64).reshape(-1, width)
+    if reference in ("IndexToDirect", "Index"):
+        data = data[np.asarray(element.child(values + "Index").properties[0], dtype=np.int64)]
+    if mapping in ("ByVertice", "ByVertex", "ByControlPoint"):
+        return data[corners]
+    if mapping == "ByPolygonVertex":
+        return data
+    raise FormatError(f"{element.name} mapped {mapping} is not read")
+
+
+def _skinned_geometry(
+    name: str,
+    geometry: _Record,
+    influences: list[tuple[int, np.ndarray, np.ndarray, FloatArray]],
+    material: int | None,
+) -> SkinnedMesh:
+    """One Geometry as a triangle mesh at its bind place, a vertex per distinct (control point,
+    normal, UV) in control-point order, with its clusters' joints and weights."""
+    binds = [placed for *_, placed in influences]
+    if not binds:
+        raise FormatError(f"mesh {name!r}: its Skin has no clusters")
+    if not all(np.allclose(placed, binds[0], atol=1e-6) for placed in binds):
+        raise FormatError(f"mesh {name!r}: its clusters bind it at different places")
+    elements = {e.name: e for e in geometry.children if e.name.startswith("LayerElement")}
+    material_element = elements.get("LayerElementMaterial")
+    if material_element is not None and material_element.child("Materials") is not None:
+        if len(set(np.asarray(material_element.child("Materials").properties[0]).tolist())) > 1:
+            raise FormatError(f"mesh {name!r} has several materials, which are not carried")
+    control = np.asarray(geometry.child("Vertices").properties[0], dtype=np.float64).reshape(-1, 3)
+    polygon_vertices = np.asarray(geometry.child("PolygonVertexIndex").properties[0], dtype=np.int64)
+    corners = np.where(polygon_vertices < 0, ~polygon_vertices, polygon_vertices)
+    ends = np.flatnonzero(polygon_vertices < 0)
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    if np.any(ends - starts < 2):
+        raise FormatError(f"mesh {name!r} has polygons of fewer than three corners")
+    triangles = np.array(
+        [
+            (start, start + k, start + k + 1)
+            for start, end in zip(starts, ends)
+            for k in range(1, end - start)
+        ],
+        dtype=np.int64,
+    ).reshape(-1, 3)
+    normals = _per_corner(elements.get("LayerElementNormal"), "Normals", 3, corners)
+    uvs = _per_corner(elements.get("LayerElementUV"), "UV", 2, corners)
+    keys = np.concatenate([corners[:, None], *(a for a in (normals, uvs) if a is not None)], axis=1)
+    unique, inverse = np.unique(keys, axis=0, return_inverse=True)
+    points_of = unique[:, 0].astype(np.int64)
+    M = binds[0]
+    n_influences = max(1, max(np.bincount(np.concatenate([v for _, v, _, _ in influences]), minlength=1)))
+    joints = np.zeros((len(control), n_influences), dtype=np.int64)
+    weights = np.zeros((len(control), n_influences))
+    filled = np.zeros(len(control), dtype=np.int64)
+    for joint, vertices, vertex_weights, _ in influences:
+        joints[vertices, filled[vertices]] = joint
+        weights[vertices, filled[vertices]] = vertex_weights
+        filled[vertices] += 1
+    normal_matrix = np.linalg.inv(M[:3, :3]).T
+    placed_normals = None
+    if normals is not None:
+        placed_normals = unique[:, 1:4] @ normal_matrix.T
+        placed_normals /= np.linalg.norm(placed_normals, axis=1, keepdims=True)
+    return SkinnedMesh(
+        name=name,
+        points=control[points_of] @ M[:3, :3].T + M[:3, 3],
+        faces=inverse.reshape(-1)[triangles],
+        joints=joints[points_of],
+        weights=weights[points_of],
+        normals=placed_normals,
+        uvs=None if uvs is None else unique[:, -2:],
+        material=material,
+    )

@@ -41,6 +41,7 @@ from physcap.records import Clip, Skeleton
 
 from .axes import R_WORLD_FILE, from_file, json_text, proxies_in_bind_pose, rest_matrices, to_file
 from .meshes import Image, Material, RigMeshes, SkinnedMesh
+from .meshes import read as read_rig_meshes
 from .timing import GRID_TOLERANCE, frame_timing
 
 if TYPE_CHECKING:
@@ -158,8 +159,11 @@ def _body_mesh(binary: _Binary, placed: list[tuple[int, trimesh.Trimesh]], n_joi
     return {"name": "body", "primitives": [primitive]}
 
 
-def _document(clip: Clip, name: str, proxies: Mapping[str, trimesh.Trimesh] | None) -> tuple[dict, bytes]:
-    """The glTF JSON (without its buffer's uri) and the binary buffer it describes."""
+def _document(
+    clip: Clip, name: str, proxies: Mapping[str, trimesh.Trimesh] | None, carried: RigMeshes | None = None
+) -> tuple[dict, bytes]:
+    """The glTF JSON (without its buffer's uri) and the binary buffer it describes; the body of
+    ``proxies``, or a rig's ``carried`` meshes skinned at its bind matrices."""
     file_clip = to_file(clip, "y", 1.0)
     skeleton = file_clip.skeleton
     n_joints = len(skeleton.names)
@@ -179,8 +183,13 @@ def _document(clip: Clip, name: str, proxies: Mapping[str, trimesh.Trimesh] | No
 
     binary = _Binary()
     _, world_rest = rest_matrices(skeleton)
+    bind = world_rest
+    if carried is not None:
+        carried = carried.reframed(R_WORLD_FILE["y"].T, 1.0)
+        bind = world_rest.copy()
+        bind[carried.joint_order(skeleton.names)] = carried.bind
     # Column-major 4x4 matrices: the transpose of each, flattened row by row.
-    inverse_bind = np.swapaxes(np.linalg.inv(world_rest), -1, -2).reshape(n_joints, 16).astype("<f4")
+    inverse_bind = np.swapaxes(np.linalg.inv(bind), -1, -2).reshape(n_joints, 16).astype("<f4")
     skin = {
         "joints": list(range(n_joints)),
         "skeleton": 0,
@@ -205,10 +214,64 @@ def _document(clip: Clip, name: str, proxies: Mapping[str, trimesh.Trimesh] | No
         document["scenes"][0]["nodes"].append(n_joints)
         document["meshes"] = [_body_mesh(binary, placed, n_joints)]
         document["materials"] = [_BODY_MATERIAL]
+    elif carried is not None:
+        _add_carried(document, binary, carried, carried.joint_order(skeleton.names), n_joints)
     document.update(
         accessors=binary.accessors, bufferViews=binary.views, buffers=[{"byteLength": binary.length}]
     )
     return document, binary.buffer()
+
+
+def _add_carried(document: dict, binary: _Binary, carried: RigMeshes, order: NDArray, n_joints: int) -> None:
+    """A rig's meshes (in the glTF frame), each on a node of its own using the skin, influences in
+    sets of four (JOINTS_n/WEIGHTS_n), with their base colour materials, images in the buffer."""
+    document["images"] = [
+        {"name": image.name, "bufferView": binary.view(image.data), "mimeType": _MIME_TYPES[image.suffix]}
+        for image in carried.images
+    ]
+    document["textures"] = [{"source": k} for k in range(len(carried.images))]
+    document["materials"] = []
+    for material in carried.materials:
+        pbr: dict[str, object] = {"baseColorFactor": list(material.base_color), "metallicFactor": 0.0}
+        if material.image is not None:
+            pbr["baseColorTexture"] = {"index": material.image}
+        document["materials"].append({"name": material.name, "pbrMetallicRoughness": pbr})
+    document["meshes"] = []
+    for mesh in carried.meshes:
+        attributes = {
+            "POSITION": binary.add(mesh.points.astype("<f4"), "VEC3", target=_ARRAY_BUFFER, with_bounds=True)
+        }
+        if mesh.normals is not None:
+            normals = mesh.normals / np.linalg.norm(mesh.normals, axis=1, keepdims=True)
+            attributes["NORMAL"] = binary.add(normals.astype("<f4"), "VEC3", target=_ARRAY_BUFFER)
+        if mesh.uvs is not None:
+            uv = np.stack([mesh.uvs[:, 0], 1.0 - mesh.uvs[:, 1]], axis=1)  # glTF's v runs down the image
+            attributes["TEXCOORD_0"] = binary.add(uv.astype("<f4"), "VEC2", target=_ARRAY_BUFFER)
+        sets = -(-mesh.joints.shape[1] // 4)
+        joints = np.zeros((len(mesh.points), 4 * sets), dtype="u1" if n_joints <= 256 else "<u2")
+        weights = np.zeros((len(mesh.points), 4 * sets), dtype="<f4")
+        joints[:, : mesh.joints.shape[1]] = np.where(mesh.weights > 0.0, order[mesh.joints], 0)
+        weights[:, : mesh.joints.shape[1]] = mesh.weights
+        for k in range(sets):
+            attributes[f"JOINTS_{k}"] = binary.add(joints[:, 4 * k : 4 * k + 4], "VEC4", target=_ARRAY_BUFFER)
+            attributes[f"WEIGHTS_{k}"] = binary.add(
+                weights[:, 4 * k : 4 * k + 4], "VEC4", target=_ARRAY_BUFFER
+            )
+        index_type = "<u2" if len(mesh.points) <= 65535 else "<u4"
+        primitive: dict[str, object] = {
+            "attributes": attributes,
+            "indices": binary.add(
+                mesh.faces.ravel().astype(index_type), "SCALAR", target=_ELEMENT_ARRAY_BUFFER
+            ),
+        }
+        if mesh.material is not None:
+            primitive["material"] = mesh.material
+        document["nodes"].append({"name": mesh.name, "mesh": len(document["meshes"]), "skin": 0})
+        document["scenes"][0]["nodes"].append(len(document["nodes"]) - 1)
+        document["meshes"].append({"name": mesh.name, "primitives": [primitive]})
+    for kind in ("images", "textures", "materials", "meshes"):
+        if not document[kind]:  # glTF has no empty arrays
+            del document[kind]
 
 
 def _animation(
@@ -337,6 +400,14 @@ def _document_for(
         return _document(clip, name, proxies)
     if proxies:
         raise ConfigError("give proxies or a rig, not both: a rig brings its own meshes")
+    if Path(rig).suffix.lower() == ".fbx":  # another format's rig: its meshes carried across
+        carried = read_rig_meshes(rig)
+        if sorted(carried.joint_names) != sorted(clip.skeleton.names):
+            raise FormatError(
+                f"rig {rig}: its skeleton's joints ({len(carried.joint_names)}) are not the clip's "
+                f"({len(clip.skeleton.names)}): retarget onto this rig first"
+            )
+        return _document(clip, name, None, carried)
     return _rig_document(clip, rig, name)
 
 
@@ -644,6 +715,7 @@ def read(path: Path) -> Clip:
 # -- a rig's meshes, for other formats ---------------------------------------------------------
 
 _CARRIED_IMAGES = {"image/png": ".png", "image/jpeg": ".jpg"}  # what USD and FBX readers all take
+_MIME_TYPES = {suffix: mime_type for mime_type, suffix in _CARRIED_IMAGES.items()}
 
 
 def read_meshes(path: Path) -> RigMeshes:
@@ -707,8 +779,6 @@ def _rig_meshes(document: dict, buffers: _Buffers, resource: Callable[[str], byt
         for k, primitive in enumerate(mesh["primitives"]):
             part = label if len(mesh["primitives"]) == 1 else f"{label}_{k}"
             meshes.append(_skinned_primitive(document, buffers, primitive, part, len(joint_names)))
-    if not meshes:
-        raise FormatError("it has no skinned mesh to carry")
     in_file = RigMeshes(
         joint_names, np.linalg.inv(inverse_bind), tuple(meshes), tuple(materials), tuple(carried)
     )

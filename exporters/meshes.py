@@ -12,13 +12,17 @@ matrix), which may differ from the rest pose of the joint's node.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
 from physcap.arrays import FloatArray
+from physcap.errors import FormatError
 
 IntArray = NDArray[np.int64]
+# The rig files whose meshes a writer of another format can carry (``read``).
+CARRIED_RIGS = (".gltf", ".glb", ".fbx")
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,3 +92,15 @@ class RigMeshes:
     def joint_order(self, names: tuple[str, ...]) -> IntArray:
         """For each of ``joint_names``, its index in ``names`` (a writer's skeleton order)."""
         return np.array([names.index(joint) for joint in self.joint_names], dtype=np.int64)
+
+
+def read(path: Path | str) -> RigMeshes:
+    """The skinned meshes of a .gltf/.glb (``gltf.read_meshes``) or .fbx (``fbx.read_meshes``) rig."""
+    from . import fbx, gltf  # imported here: both readers build on this module
+
+    suffix = Path(path).suffix.lower()
+    if suffix not in CARRIED_RIGS:
+        raise FormatError(
+            f"rig {path}: meshes are carried from {', '.join(CARRIED_RIGS)} rigs, not {suffix!r}"
+        )
+    return fbx.read_meshes(Path(path)) if suffix == ".fbx" else gltf.read_meshes(Path(path))

@@ -12,8 +12,8 @@ Layout written under the default prim ``/<name>`` (a SkelRoot):
 
 Given a ``rig`` file instead (a USD stage whose skeleton the clip was retargeted onto), the
 output is that stage flattened, everything in it kept, with the clip as a new SkelAnimation
-bound to its skeleton. Given a .gltf/.glb rig, the layout above skins the rig's meshes
-(``gltf.read_meshes``): ``Meshes/<mesh>`` bound to the skeleton by per-vertex joint indices and
+bound to its skeleton. Given a .gltf/.glb or .fbx rig, the layout above skins the rig's meshes
+(``meshes.read``): ``Meshes/<mesh>`` bound to the skeleton by per-vertex joint indices and
 weights, the skeleton's ``bindTransforms`` the rig's bind matrices, ``Materials/<material>`` a
 UsdPreviewSurface of the base colour, its texture an image written beside the file.
 
@@ -44,12 +44,11 @@ from physcap.errors import ConfigError, FormatError
 from physcap.geometry import matrix_to_quat, quat_to_matrix
 from physcap.records import Clip, Skeleton
 
-from . import gltf
 from .axes import R_WORLD_FILE, check_units, from_file, proxies_in_bind_pose, rest_matrices, to_file
-from .meshes import Material, RigMeshes
+from .meshes import CARRIED_RIGS, Material, RigMeshes
+from .meshes import read as read_rig_meshes
 from .timing import frame_timing
 
-GLTF_SUFFIXES = (".gltf", ".glb")
 _UP_TOKENS = {"y": UsdGeom.Tokens.y, "z": UsdGeom.Tokens.z}
 _SCALE_TOLERANCE = 1e-4
 _NOT_IN_IDENTIFIERS = re.compile(r"[^A-Za-z0-9_]")
@@ -205,12 +204,12 @@ def _rig_stage(clip: Clip, rig: Path, name: str) -> Usd.Stage:
     return stage
 
 
-def _gltf_rig_stage(
+def _carried_rig_stage(
     clip: Clip, rig: Path, up: str, metres_per_unit: float, name: str
 ) -> tuple[Usd.Stage, dict[str, bytes]]:
-    """A stage of the clip whose skeleton skins the glTF rig's meshes (``_add_rig_meshes``), and
-    the rig's images by the file-name suffix they are written under, beside the file."""
-    meshes = gltf.read_meshes(rig)
+    """A stage of the clip whose skeleton skins a glTF or FBX rig's meshes (``_add_rig_meshes``),
+    and the rig's images by the file-name suffix they are written under, beside the file."""
+    meshes = read_rig_meshes(rig)
     names = clip.skeleton.names
     if sorted(meshes.joint_names) != sorted(names):
         raise FormatError(
@@ -245,6 +244,8 @@ def _add_rig_meshes(
     bind = np.tile(np.eye(4), (len(names), 1, 1))
     bind[order] = meshes.bind
     skel.GetBindTransformsAttr().Set(_usd_matrices(bind))
+    if not meshes.meshes:
+        return
     materials = [
         _preview_material(stage, root.AppendChild("Materials"), material, image_paths)
         for material in meshes.materials
@@ -330,8 +331,8 @@ def _stage(
         return stage, {}
     if proxies:
         raise ConfigError("give proxies or a rig, not both: a rig brings its own meshes")
-    if Path(rig).suffix.lower() in GLTF_SUFFIXES:
-        return _gltf_rig_stage(clip, Path(rig), up, metres_per_unit, name)
+    if Path(rig).suffix.lower() in CARRIED_RIGS:
+        return _carried_rig_stage(clip, Path(rig), up, metres_per_unit, name)
     return _rig_stage(clip, rig, name), {}
 
 
@@ -371,8 +372,8 @@ def dumps_usda(
     """The clip as ``.usda`` text; ``proxies``: meshes in link frames keyed by joint name;
     ``rig``: a USD file whose skeleton's joints are the clip's (a clip retargeted onto it):
     written is its stage with the clip bound as its skeleton's animation (``up`` and
-    ``metres_per_unit`` are then the rig's); or a .gltf/.glb rig, whose meshes the clip's
-    skeleton skins. A rig with images is written as several files: ``{".usda": text, suffix:
+    ``metres_per_unit`` are then the rig's); or a .gltf/.glb or .fbx rig, whose meshes the
+    clip's skeleton skins. A rig with images is written as several files: ``{".usda": text, suffix:
     image}``, each image as ``{name}_{image name}.png`` (or ``.jpg``) beside the file."""
     stage, images = _stage(
         clip, up, metres_per_unit, proxies, name, rig

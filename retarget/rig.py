@@ -1,8 +1,8 @@
 """A user's rig: a joint hierarchy at rest, in our Z-up metre world, with where it came from.
 
-Sources: a BVH hierarchy (its zero pose is the rest pose), a USD Skeleton, a glTF skin or our
-JSON clip (read through ``exporters.load``), the physics character itself, or a small rig
-description in JSON or TOML:
+Sources: a BVH hierarchy (its zero pose is the rest pose), a USD Skeleton, a glTF skin, an FBX
+LimbNode hierarchy or our JSON clip (read through ``exporters.load``), the physics character
+itself, or a small rig description in JSON or TOML:
 
 .. code-block:: toml
 
@@ -43,7 +43,7 @@ from physcap.geometry import R_ZUP_YUP, change_basis, matrix_to_quat, quat_to_ma
 from physcap.records import Skeleton
 
 _UP_AXES = {"y": R_ZUP_YUP, "z": np.eye(3)}
-_EXPORTER_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz", ".gltf", ".glb", ".json")
+_EXPORTER_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz", ".gltf", ".glb", ".fbx", ".json")
 
 
 @dataclass(frozen=True)
@@ -221,7 +221,7 @@ def rig_from_character(character: object | None = None) -> Rig:
 
 def load_rig(path: Path, *, up: str = "y", metres_per_unit: float = 0.01) -> Rig:
     """A rig from a file: ``.bvh`` (``up`` and ``metres_per_unit`` give its convention), a
-    ``.toml``/``.json`` rig description, or a USD/glTF file read by ``exporters.load``."""
+    ``.toml``/``.json`` rig description, or a USD/glTF/FBX file read by ``exporters.load``."""
     path = Path(path)
     suffix = path.suffix.lower()
     try:
@@ -247,5 +247,5 @@ def load_rig(path: Path, *, up: str = "y", metres_per_unit: float = 0.01) -> Rig
     except RetargetError as exc:
         raise RetargetError(f"{path}: {exc}") from exc
     raise RetargetError(
-        f"{path}: unknown rig format {suffix!r} (use .bvh, .toml, .json, .usd*, .gltf or .glb)"
+        f"{path}: unknown rig format {suffix!r} (use .bvh, .toml, .json, .usd*, .gltf, .glb or .fbx)"
     )

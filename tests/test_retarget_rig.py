@@ -96,7 +96,7 @@ def test_bad_rig_files(tmp_path: Path) -> None:
     broken.write_text("HIERARCHY\nROOT Hips\n{\n OFFSET 0 0\n")
     with pytest.raises(RetargetError, match="broken.bvh: not a usable rig"):
         load_rig(broken)
-    with pytest.raises(RetargetError, match="unknown rig format '.fbx'"):
-        load_rig(tmp_path / "rig.fbx")
+    with pytest.raises(RetargetError, match="unknown rig format '.c3d'"):
+        load_rig(tmp_path / "rig.c3d")
     with pytest.raises(RetargetError, match="cannot read rig"):
         load_rig(tmp_path / "missing.toml")

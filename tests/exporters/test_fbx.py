@@ -446,6 +446,10 @@ def test_body_is_skinned_rigidly_to_its_joints(character_clip: Clip, character, 
         assert got.shape == want.shape and set(read["weights"]) == {1.0}
         error = np.abs(got - want).max()
         assert error <= TOLERANCE_M, f"body vertices differ by {error * 1e3:.4f} mm"
+        # Our reader too: the bones' links to their clusters are not parents.
+        assert (
+            np.abs(fbx.read(path).world_positions() - character_clip.world_positions()).max() <= TOLERANCE_M
+        )
 
 
 def test_proxies_for_unknown_joints_are_refused(character_clip: Clip, character) -> None:

@@ -16,11 +16,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from compare import TOLERANCE_M
+from compare import TOLERANCE_M, assert_same_motion
+from physcap.exporters import gltf
 from physcap.exporters.axes import R_WORLD_FILE
 from pxr import Usd, UsdGeom, UsdShade, UsdSkel
 from test_fbx import TARGETS, assert_reads_back, blender_import
-from test_gltf import PygltflibFile, khronos_validation
+from test_gltf import PygltflibFile, khronos_validation, pygltflib_positions
 from test_usd import usdskel_world_positions, validation_issues
 from test_user_rig import (  # noqa: F401  (fixtures)
     bones,
@@ -33,6 +34,7 @@ from test_user_rig import (  # noqa: F401  (fixtures)
 
 from physcap import exporters
 from physcap.errors import FormatError
+from physcap.records import Clip
 
 # Every test here takes seconds (captures, subprocesses, servers): left out of make test-fast.
 pytestmark = pytest.mark.slow
@@ -265,6 +267,73 @@ def test_blender_imports_the_users_character(
     assert skinned.shape == want.shape
     error = np.abs(skinned - want).max()
     assert error <= TOLERANCE_M, f"Blender's skinned vertices differ by {error * 1e3:.4f} mm"
+
+
+@pytest.fixture(scope="module")
+def fbx_rig(tmp_path_factory: pytest.TempPathFactory, blended_rig: Path) -> Path:
+    """The blended rig as an FBX rig (the unreal preset: Z up, centimetres), written at rest by
+    our FBX writer: its mesh, clusters, bind pose and embedded texture."""
+    skeleton = gltf.read(blended_rig).skeleton
+    rest = Clip(skeleton, np.zeros(1), skeleton.offsets[:1].copy(), skeleton.rest_rotations[None].copy())
+    path = tmp_path_factory.mktemp("fbx_rig") / "cmu_rig.fbx"
+    exporters.save(rest, path, rig=blended_rig, target="unreal")
+    return path
+
+
+def test_an_fbx_rig_keeps_its_character_in_every_format(
+    fbx_rig: Path, blended_motion: np.ndarray, tmp_path: Path
+) -> None:
+    solve = the_solve(fbx_rig)
+    # FBX: read back by ufbx, the mesh skinned where glTF skinning puts the glTF rig's.
+    read = assert_reads_back(retarget_cli(fbx_rig, tmp_path / "fbx", "fbx"), solve, 120.0, "E120_FPS")
+    assert read["meshes"][0]["texture"] == texture_png().hex()
+    assert np.abs(np.array(read["skinned"]) - blended_motion).max() <= TOLERANCE_M
+    # glTF: valid, drawn, its texture in the buffer, skinned by pygltflib the same.
+    glb = retarget_cli(fbx_rig, tmp_path / "gltf", "gltf")
+    (report,) = khronos_validation([glb])
+    assert report["issues"]["numErrors"] == 0 and report["issues"]["numWarnings"] == 0, report["issues"]
+    assert report["info"]["drawCallCount"] == 1
+    moved = PygltflibFile(glb)
+    (image,) = moved.document.images
+    view = moved.document.bufferViews[image.bufferView]
+    assert moved.blob[view.byteOffset : view.byteOffset + view.byteLength] == texture_png()
+    skinned, _ = moved.skinned_body()
+    assert np.abs(skinned @ R_WORLD_FILE["y"].T - blended_motion).max() <= TOLERANCE_M
+    names, positions = pygltflib_positions(glb)
+    expected = solve.world_positions()[:, [solve.skeleton.index(name) for name in names]]
+    assert np.abs(positions - expected).max() <= TOLERANCE_M
+    # USD: valid, skinned by UsdSkel the same.
+    stage = Usd.Stage.Open(str(retarget_cli(fbx_rig, tmp_path / "usd", "usd")))
+    assert validation_issues(stage) == []
+    frames = [0, solve.n_frames // 2, solve.n_frames - 1]
+    (posed,) = usdskel_skinned(stage, frames).values()
+    assert np.abs(posed - blended_motion[frames]).max() <= TOLERANCE_M
+
+
+def test_an_fbx_rig_whose_image_cannot_be_carried_is_refused(fbx_rig: Path, tmp_path: Path) -> None:
+    data = fbx_rig.read_bytes()
+    assert data.count(b"skin.png") == 5  # its file name: three times in the Video, twice in the Texture
+    bad = tmp_path / "cmu_rig.fbx"
+    bad.write_bytes(data.replace(b"skin.png", b"skin.tga"))  # the same length: offsets stay
+    solve = the_solve(fbx_rig)
+    for suffix in (".glb", ".usda", ".fbx"):
+        with pytest.raises(FormatError, match="texture 'skin.tga': only PNG and JPEG images are carried"):
+            exporters.save(solve, tmp_path / f"take{suffix}", rig=bad)
+    assert [p.name for p in tmp_path.iterdir()] == ["cmu_rig.fbx"]
+
+
+def test_a_rig_without_meshes_gives_its_skeleton(cmu_clip: Clip, tmp_path: Path) -> None:
+    rig = tmp_path / "skeleton.glb"
+    exporters.save(cmu_clip, rig)  # a skin and its joints, nothing drawn
+    for path in (tmp_path / "take.usda", tmp_path / "take.fbx", tmp_path / "take.glb"):
+        exporters.save(cmu_clip, path, rig=rig if path.suffix != ".glb" else tmp_path / "take.fbx")
+        assert_same_motion(exporters.load(path), cmu_clip)
+    stage = Usd.Stage.Open(str(tmp_path / "take.usda"))
+    assert validation_issues(stage) == [] and not [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
+    (report,) = khronos_validation([tmp_path / "take.glb"])
+    assert report["issues"]["numErrors"] == 0 and "meshes" not in json.loads(
+        PygltflibFile(tmp_path / "take.glb").document.to_json()
+    )
 
 
 def rewritten(rig: Path, folder: Path, change) -> Path:
