@@ -57,6 +57,7 @@ import struct
 import zlib
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -353,13 +354,14 @@ def _matrix(T: FloatArray) -> bytes:
     return _array(np.ascontiguousarray(T.T).ravel().astype("<f8"))
 
 
+@dataclass(frozen=True, slots=True)
 class _Influence:
-    """A cluster: the vertices one joint moves, their weights, and that joint's bind transform."""
+    """A cluster: the vertices joint ``joint`` moves, their weights, and that joint's bind transform."""
 
-    __slots__ = ("joint", "vertices", "weights", "bind")
-
-    def __init__(self, joint: int, vertices: np.ndarray, weights: np.ndarray, bind: FloatArray) -> None:
-        self.joint, self.vertices, self.weights, self.bind = joint, vertices, weights, bind
+    joint: int
+    vertices: np.ndarray
+    weights: np.ndarray
+    bind: FloatArray
 
 
 def _layer_element(kind: str, mapping: str, reference: str, *data: _Node) -> _Node:

@@ -195,10 +195,11 @@ def retarget(
     rig: Annotated[
         Path,
         typer.Option(
-            help="Target rig: BVH, USD, glTF or a .toml/.json description. A glTF "
-            "rig written as gltf, or a USD rig as usd, comes back whole: its "
-            "meshes, skins, materials and textures, moving; a glTF rig written "
-            "as usd or fbx carries its meshes, skin and base colour texture."
+            help="Target rig: BVH, USD, glTF, FBX or a .toml/.json description. A "
+            "glTF rig written as gltf, or a USD rig as usd, comes back whole: its "
+            "meshes, skins, materials and textures, moving; a glTF or FBX rig "
+            "written as another of gltf, usd, fbx carries its meshes, skin and "
+            "base colour texture."
         ),
     ],
     out: Annotated[Path, typer.Option(help="Folder for the retargeted clips.")],
@@ -333,10 +334,10 @@ def capture(
     rig: Annotated[
         Path | None,
         typer.Option(
-            help="Retarget onto this rig (BVH, USD, glTF, .toml/.json) as "
+            help="Retarget onto this rig (BVH, USD, glTF, FBX, .toml/.json) as "
             "frames come; exports and the stream carry the rig "
             "(without the body); .gltf/.glb, USD and .fbx exports of a glTF "
-            "rig and USD exports of a USD rig carry its own meshes."
+            "or FBX rig and USD exports of a USD rig carry its own meshes."
         ),
     ] = None,
     map: Annotated[str | None, typer.Option(help="Joint map for --rig: a preset name or a map file.")] = None,

@@ -102,8 +102,14 @@ class PygltflibFile:
         node = next(node for node in self.document.nodes if node.mesh is not None)
         primitive = self.document.meshes[node.mesh].primitives[0]
         positions = self.accessor(primitive.attributes.POSITION)
-        joints = self.accessor(primitive.attributes.JOINTS_0).astype(int)
-        weights = self.accessor(primitive.attributes.WEIGHTS_0)
+        # Every set of four influences (pygltflib keeps JOINTS_1 and on as extra attributes).
+        sets = [k for k in range(8) if getattr(primitive.attributes, f"JOINTS_{k}", None) is not None]
+        joints = np.concatenate(
+            [self.accessor(getattr(primitive.attributes, f"JOINTS_{k}")) for k in sets], axis=1
+        ).astype(int)
+        weights = np.concatenate(
+            [self.accessor(getattr(primitive.attributes, f"WEIGHTS_{k}")) for k in sets], axis=1
+        )
         skin = self.document.skins[node.skin]
         inverse_bind = np.swapaxes(self.accessor(skin.inverseBindMatrices).reshape(-1, 4, 4), -1, -2)
         names, world = self.joint_world_matrices()

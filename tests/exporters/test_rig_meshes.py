@@ -336,6 +336,77 @@ def test_a_rig_without_meshes_gives_its_skeleton(cmu_clip: Clip, tmp_path: Path)
     )
 
 
+WIDE_WEIGHTS = np.array([0.4, 0.2, 0.15, 0.1, 0.1, 0.05])  # on a vertex's joint and its ancestors
+
+
+@pytest.fixture(scope="module")
+def wide_rig(tmp_path_factory: pytest.TempPathFactory, blended_rig: Path) -> Path:
+    """The blended rig with each vertex on its joint and up to five of its ancestors: six
+    influences, in JOINTS_0/WEIGHTS_0 and JOINTS_1/WEIGHTS_1."""
+    folder = tmp_path_factory.mktemp("wide_rig")
+    document = json.loads(blended_rig.read_text())
+    buffer = bytearray((blended_rig.parent / "cmu_rig.bin").read_bytes())
+    attributes = document["meshes"][0]["primitives"][0]["attributes"]
+    skin_joints = document["skins"][0]["joints"]
+    parent_node = {c: i for i, node in enumerate(document["nodes"]) for c in node.get("children", [])}
+    start, length = accessor_span(document, attributes["JOINTS_0"])
+    own = np.frombuffer(bytes(buffer[start : start + length]), "u1").reshape(-1, 4)[:, 0]
+    joints = np.zeros((len(own), 8), "u1")
+    weights = np.zeros((len(own), 8), "<f4")
+    for v, joint in enumerate(own):
+        chain = [int(joint)]
+        while len(chain) < len(WIDE_WEIGHTS) and parent_node.get(skin_joints[chain[-1]]) in skin_joints:
+            chain.append(skin_joints.index(parent_node[skin_joints[chain[-1]]]))
+        joints[v, : len(chain)] = chain
+        weights[v, : len(chain)] = WIDE_WEIGHTS[: len(chain)] / WIDE_WEIGHTS[: len(chain)].sum()
+    buffer[start : start + length] = joints[:, :4].tobytes()
+    start, length = accessor_span(document, attributes["WEIGHTS_0"])
+    buffer[start : start + length] = weights[:, :4].tobytes()
+    for name, values, component in (("JOINTS_1", joints[:, 4:], 5121), ("WEIGHTS_1", weights[:, 4:], 5126)):
+        view = {"buffer": 0, "byteOffset": len(buffer), "byteLength": values.nbytes, "target": 34962}
+        document["bufferViews"].append(view)
+        buffer += values.tobytes()
+        accessor = {"bufferView": len(document["bufferViews"]) - 1, "componentType": component}
+        document["accessors"].append({**accessor, "count": len(values), "type": "VEC4"})
+        attributes[name] = len(document["accessors"]) - 1
+    document["buffers"][0]["byteLength"] = len(buffer)
+    (folder / "cmu_rig.gltf").write_text(json.dumps(document))
+    (folder / "cmu_rig.bin").write_bytes(bytes(buffer))
+    (folder / "skin.png").write_bytes(texture_png())
+    (report,) = khronos_validation([folder / "cmu_rig.gltf"])
+    assert report["issues"]["numErrors"] == 0, report["issues"]["messages"]
+    return folder / "cmu_rig.gltf"
+
+
+def test_more_than_four_influences_are_carried(wide_rig: Path, tmp_path: Path) -> None:
+    skinned, _ = glb_skinning(wide_rig, tmp_path / "glb")
+    want = skinned @ R_WORLD_FILE["y"].T
+    stage = Usd.Stage.Open(str(retarget_cli(wide_rig, tmp_path / "usd", "usd")))
+    assert validation_issues(stage) == []
+    (mesh,) = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
+    assert UsdSkel.BindingAPI(mesh).GetJointWeightsPrimvar().GetElementSize() == 8
+    frames = [0, len(want) - 1]
+    (posed,) = usdskel_skinned(stage, frames).values()
+    assert np.abs(posed - want[frames]).max() <= TOLERANCE_M
+    fbx_out = retarget_cli(wide_rig, tmp_path / "fbx", "fbx")
+    read = assert_reads_back(fbx_out, the_solve(wide_rig), 120.0, "E120_FPS")
+    assert np.abs(np.array(read["skinned"]) - want).max() <= TOLERANCE_M
+    # That FBX as a rig, to glTF: the influences in two sets of four again.
+    glb = retarget_cli(fbx_out, tmp_path / "from_fbx", "gltf")
+    (report,) = khronos_validation([glb])
+    assert report["issues"]["numErrors"] == 0 and report["issues"]["numWarnings"] == 0, report["issues"]
+    again, _ = PygltflibFile(glb).skinned_body()
+    assert np.abs(again @ R_WORLD_FILE["y"].T - want).max() <= TOLERANCE_M
+    # Every non-zero weight of the rig's, in its cluster: up to six a vertex.
+    rig_file = PygltflibFile(wide_rig)
+    attributes = rig_file.document.meshes[0].primitives[0].attributes
+    rig_weights = np.concatenate(
+        [rig_file.accessor(attributes.WEIGHTS_0), rig_file.accessor(attributes.WEIGHTS_1)], axis=1
+    )
+    assert (rig_weights > 0).sum(axis=1).max() == len(WIDE_WEIGHTS)
+    assert len(read["weights"]) == np.count_nonzero(rig_weights)
+
+
 def rewritten(rig: Path, folder: Path, change) -> Path:
     """A copy of ``rig`` (a .gltf beside its .bin and image) with its document changed by ``change``."""
     folder.mkdir()
