@@ -1225,12 +1225,11 @@ def _meshes(top: dict[str, _Record], folder: Path) -> RigMeshes:
                     link @ _read_matrix(record.child("Transform").properties[0]),
                 )
             )
-        material = None
-        for found in linked(model, "Material")[:1]:
-            if found not in materials:
-                materials[found] = len(carried)
-                carried.append(_read_material(objects[found], linked, objects, folder, images))
-            material = materials[found]
+        found = linked(model, "Material")
+        if found and found[0] not in materials:
+            materials[found[0]] = len(carried)
+            carried.append(_read_material(objects[found[0]], linked, objects, folder, images))
+        material = materials[found[0]] if found else None
         meshes.append(_skinned_geometry(name, objects[geometry], influences, material))
     in_file = RigMeshes(
         tuple(_object_label(objects[j]) for j in joints), bind, tuple(meshes), tuple(carried), tuple(images)
@@ -1267,28 +1266,37 @@ def _read_material(
     props = record.props70()
     red, green, blue = (float(c) for c in props.get("DiffuseColor", [1.0, 1.0, 1.0])[:3])
     alpha = 1.0 - float(props.get("TransparencyFactor", [0.0])[0])
+    textures = linked(int(record.properties[0]), "Texture", prop="DiffuseColor")
     image = None
-    for texture in linked(int(record.properties[0]), "Texture", prop="DiffuseColor")[:1]:
-        videos = linked(texture, "Video")
-        sources = [objects[v] for v in videos] + [objects[texture]]
-        content = next((r.child("Content").properties[0] for r in sources if r.child("Content")), b"")
-        file_name = next(
-            str(r.child(key).properties[0])
-            for r in sources
-            for key in ("RelativeFilename", "FileName", "Filename")
-            if r.child(key) and r.child(key).properties[0]
+    if textures:
+        images.append(
+            _read_image([objects[v] for v in linked(textures[0], "Video")] + [objects[textures[0]]], folder)
         )
-        suffix = _IMAGE_SUFFIXES.get(Path(file_name).suffix.lower())
-        if suffix is None:
-            raise FormatError(f"texture {file_name!r}: only PNG and JPEG images are carried")
-        if not content:
-            try:
-                content = (folder / file_name).read_bytes()
-            except OSError as exc:
-                raise FormatError(f"cannot read the texture {file_name!r}: {exc.strerror}") from exc
-        images.append(Image(Path(file_name).stem, bytes(content), suffix))
         image = len(images) - 1
     return Material(_object_label(record), (red, green, blue, alpha), image)
+
+
+def _read_image(sources: list[_Record], folder: Path) -> Image:
+    """A texture's image: the ``Content`` embedded in its Video (or itself), else the file its
+    ``RelativeFilename`` (or ``FileName``) names beside the rig."""
+    names = [
+        str(r.child(key).properties[0]).replace("\\", "/")
+        for r in sources
+        for key in ("RelativeFilename", "FileName", "Filename")
+        if r.child(key) and r.child(key).properties[0]
+    ]
+    if not names:
+        raise FormatError("a texture names no image file")
+    suffix = _IMAGE_SUFFIXES.get(Path(names[0]).suffix.lower())
+    if suffix is None:
+        raise FormatError(f"texture {names[0]!r}: only PNG and JPEG images are carried")
+    content = next((r.child("Content").properties[0] for r in sources if r.child("Content")), b"")
+    if not content:
+        try:
+            content = (folder / names[0]).read_bytes()
+        except OSError as exc:
+            raise FormatError(f"cannot read the texture {names[0]!r}: {exc.strerror}") from exc
+    return Image(Path(names[0]).stem, bytes(content), suffix)
 
 
 def _per_corner(element: _Record | None, values: str, width: int, corners: np.ndarray) -> FloatArray | None:
