@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import re
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -220,14 +220,20 @@ def _carried_rig_stage(
     _build_stage(stage, clip, up, metres_per_unit, None, name)
     suffixes: list[str] = []
     for image in meshes.images:
-        suffix, n = f"_{prim_name(image.name)}", 1
-        while suffix + image.suffix in suffixes:
-            suffix, n = f"_{prim_name(image.name)}_{n}", n + 1
-        suffixes.append(suffix + image.suffix)
+        stem = _free_name(f"_{prim_name(image.name)}", lambda stem, ext=image.suffix: stem + ext in suffixes)
+        suffixes.append(stem + image.suffix)
     R_world_file = check_units(up, metres_per_unit)
     in_file = meshes.reframed(R_world_file.T, 1.0 / metres_per_unit)
     _add_rig_meshes(stage, in_file, names, [f"./{name}{suffix}" for suffix in suffixes])
     return stage, {suffix: image.data for suffix, image in zip(suffixes, meshes.images, strict=True)}
+
+
+def _free_name(base: str, taken: Callable[[str], bool]) -> str:
+    """``base``, else ``base_1``, ``base_2``, ...: the first name not ``taken``."""
+    name, n = base, 1
+    while taken(name):
+        name, n = f"{base}_{n}", n + 1
+    return name
 
 
 def _add_rig_meshes(
@@ -235,7 +241,7 @@ def _add_rig_meshes(
 ) -> None:
     """The rig's meshes under ``Meshes``, each bound to the skeleton with its joint indices and
     weights (vertex primvars of its influences per vertex) and an identity ``geomBindTransform``
-    (glTF's bind space is the mesh's own); the skeleton's ``bindTransforms`` the rig's bind
+    (the carried meshes lie in their bind space); the skeleton's ``bindTransforms`` the rig's bind
     matrices; its materials as UsdPreviewSurface under ``Materials``, a base colour texture
     read at the ``st`` primvar."""
     root = stage.GetDefaultPrim().GetPath()
@@ -252,10 +258,10 @@ def _add_rig_meshes(
     ]
     scope = UsdGeom.Scope.Define(stage, root.AppendChild("Meshes"))
     for mesh in meshes.meshes:
-        path, n = scope.GetPath().AppendChild(prim_name(mesh.name)), 1
-        while stage.GetPrimAtPath(path):
-            path, n = scope.GetPath().AppendChild(f"{prim_name(mesh.name)}_{n}"), n + 1
-        usd_mesh = UsdGeom.Mesh.Define(stage, path)
+        prim = _free_name(
+            prim_name(mesh.name), lambda name: bool(stage.GetPrimAtPath(scope.GetPath().AppendChild(name)))
+        )
+        usd_mesh = UsdGeom.Mesh.Define(stage, scope.GetPath().AppendChild(prim))
         points = np.asarray(mesh.points, dtype=np.float32)
         usd_mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points))
         counts = np.full(len(mesh.faces), 3, dtype=np.int32)
@@ -289,9 +295,10 @@ def _preview_material(
     stage: Usd.Stage, scope: Sdf.Path, material: Material, image_paths: list[str]
 ) -> UsdShade.Material:
     """A UsdPreviewSurface of the base colour: the factor, or the texture scaled by it."""
-    path, n = scope.AppendChild(prim_name(material.name)), 1
-    while stage.GetPrimAtPath(path):
-        path, n = scope.AppendChild(f"{prim_name(material.name)}_{n}"), n + 1
+    prim = _free_name(
+        prim_name(material.name), lambda name: bool(stage.GetPrimAtPath(scope.AppendChild(name)))
+    )
+    path = scope.AppendChild(prim)
     usd_material = UsdShade.Material.Define(stage, path)
     surface = UsdShade.Shader.Define(stage, path.AppendChild("Surface"))
     surface.CreateIdAttr("UsdPreviewSurface")
