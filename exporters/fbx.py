@@ -1262,9 +1262,11 @@ def _read_material(
     folder: Path,
     images: list[Image],
 ) -> Material:
-    """A material's diffuse colour and (appended to ``images``) its diffuse texture's image."""
+    """A material's diffuse colour (times its factor) and (appended to ``images``) its diffuse
+    texture's image."""
     props = record.props70()
-    red, green, blue = (float(c) for c in props.get("DiffuseColor", [1.0, 1.0, 1.0])[:3])
+    factor = float(props.get("DiffuseFactor", [1.0])[0])  # FBX's diffuse is colour x factor
+    red, green, blue = (factor * float(c) for c in props.get("DiffuseColor", [1.0, 1.0, 1.0])[:3])
     alpha = 1.0 - float(props.get("TransparencyFactor", [0.0])[0])
     textures = linked(int(record.properties[0]), "Texture", prop="DiffuseColor")
     image = None

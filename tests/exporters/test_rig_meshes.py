@@ -1,10 +1,12 @@
-"""A glTF/GLB rig's character carried into another format: retargeted onto the skinned rig of
+"""A rig's character carried into another format: retargeted onto the skinned rig of
 test_user_rig (the CMU skeleton of 02_01, a cylinder per bone, an armature node, a texture),
-here with every vertex blended between its bone's joint and that joint's parent, and written as
-USD or FBX, the output skins the rig's mesh with the new motion where glTF skinning of the same
-motion puts it (pygltflib's view of the .glb the CLI writes), its joints where the solve puts
-them, with the rig's bind matrices and its texture. USD is read by UsdSkel and UsdValidation,
-FBX by ufbx (in a process of its own, test_fbx) and, where installed, Blender's importer.
+here with every vertex blended between its bone's joint and that joint's parent (or over six
+joints), as .gltf, .glb or an FBX rig, and written as USD, FBX or glTF, the output skins the
+rig's mesh with the new motion where glTF skinning of the same motion puts it (pygltflib's view
+of the .glb the CLI writes for the glTF rig), its joints where the solve puts them, with the
+rig's bind matrices, rest pose and texture. USD is read by UsdSkel and UsdValidation, FBX by
+ufbx (in a process of its own, test_fbx) and, where installed, Blender's importer, glTF by the
+Khronos validator and pygltflib.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from compare import TOLERANCE_M, assert_same_motion
 from physcap.exporters import gltf
 from physcap.exporters.axes import R_WORLD_FILE
 from pxr import Usd, UsdGeom, UsdShade, UsdSkel
+from scipy.spatial.transform import Rotation
 from test_fbx import TARGETS, assert_reads_back, blender_import
 from test_gltf import PygltflibFile, khronos_validation, pygltflib_positions
 from test_usd import usdskel_world_positions, validation_issues
@@ -184,6 +187,13 @@ def test_a_gltf_rig_written_as_usd_is_the_users_character_moving(
         [names.index(n) for n in skin_names]
     ]
     assert np.abs(bind @ inverse_bind - np.eye(4)).max() < 1e-6
+    # Its rest pose: every joint below the root where the rig's node puts it.
+    rest = np.swapaxes(np.array(skeleton.GetRestTransformsAttr().Get()), 1, 2)
+    for j in rig_file.document.skins[0].joints[1:]:
+        node = rig_file.document.nodes[j]
+        local = rest[names.index(node.name)]
+        assert np.allclose(local[:3, 3], node.translation, atol=1e-9), node.name
+        assert np.allclose(local[:3, :3], Rotation.from_quat(node.rotation).as_matrix(), atol=1e-9), node.name
     # Its texture beside the file, bound through a UsdPreviewSurface.
     material, _ = UsdShade.MaterialBindingAPI(mesh.GetPrim()).ComputeBoundMaterial()
     surface = material.ComputeSurfaceSource()[0]
@@ -320,6 +330,23 @@ def test_an_fbx_rig_whose_image_cannot_be_carried_is_refused(fbx_rig: Path, tmp_
         with pytest.raises(FormatError, match="texture 'skin.tga': only PNG and JPEG images are carried"):
             exporters.save(solve, tmp_path / f"take{suffix}", rig=bad)
     assert [p.name for p in tmp_path.iterdir()] == ["cmu_rig.fbx"]
+
+
+def test_an_fbx_rig_whose_image_is_a_file_beside_it(fbx_rig: Path, tmp_path: Path) -> None:
+    data = fbx_rig.read_bytes()
+    assert data.count(b"\x07Content") == 1  # the Video's embedded image, renamed: not read as one
+    rig = tmp_path / "rig" / "cmu_rig.fbx"
+    rig.parent.mkdir()
+    rig.write_bytes(data.replace(b"\x07Content", b"\x07Unknown"))
+    solve = the_solve(fbx_rig)
+    with pytest.raises(FormatError, match="cannot read the texture 'skin.png'"):
+        exporters.save(solve, tmp_path / "take.glb", rig=rig)
+    (rig.parent / "skin.png").write_bytes(texture_png())
+    exporters.save(solve, tmp_path / "take.glb", rig=rig)
+    moved = PygltflibFile(tmp_path / "take.glb")
+    (image,) = moved.document.images
+    view = moved.document.bufferViews[image.bufferView]
+    assert moved.blob[view.byteOffset : view.byteOffset + view.byteLength] == texture_png()
 
 
 def test_a_rig_without_meshes_gives_its_skeleton(cmu_clip: Clip, tmp_path: Path) -> None:
