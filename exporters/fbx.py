@@ -71,7 +71,7 @@ from physcap.records import Clip, Skeleton
 
 from .axes import R_WORLD_FILE, euler_degrees, reframe, rest_matrices, to_file
 from .json_ import FBX_TICKS_PER_SECOND, TIME_MODES
-from .meshes import Image, Material, RigMeshes, SkinnedMesh
+from .meshes import Image, Material, RigMeshes, SkinnedMesh, from_polygons
 from .meshes import read as read_rig_meshes
 from .timing import FrameTiming, frame_timing
 
@@ -1323,8 +1323,8 @@ def _skinned_geometry(
     influences: list[tuple[int, np.ndarray, np.ndarray, FloatArray]],
     material: int | None,
 ) -> SkinnedMesh:
-    """One Geometry as a triangle mesh at its bind place, a vertex per distinct (control point,
-    normal, UV) in control-point order, with its clusters' joints and weights."""
+    """One Geometry as a triangle mesh at its bind place (``meshes.from_polygons``), with its
+    clusters' joints and weights."""
     binds = [placed for *_, placed in influences]
     if not binds:
         raise FormatError(f"mesh {name!r}: its Skin has no clusters")
@@ -1338,24 +1338,7 @@ def _skinned_geometry(
     control = np.asarray(geometry.child("Vertices").properties[0], dtype=np.float64).reshape(-1, 3)
     polygon_vertices = np.asarray(geometry.child("PolygonVertexIndex").properties[0], dtype=np.int64)
     corners = np.where(polygon_vertices < 0, ~polygon_vertices, polygon_vertices)
-    ends = np.flatnonzero(polygon_vertices < 0)
-    starts = np.concatenate([[0], ends[:-1] + 1])
-    if np.any(ends - starts < 2):
-        raise FormatError(f"mesh {name!r} has polygons of fewer than three corners")
-    triangles = np.array(
-        [
-            (start, start + k, start + k + 1)
-            for start, end in zip(starts, ends)
-            for k in range(1, end - start)
-        ],
-        dtype=np.int64,
-    ).reshape(-1, 3)
-    normals = _per_corner(elements.get("LayerElementNormal"), "Normals", 3, corners)
-    uvs = _per_corner(elements.get("LayerElementUV"), "UV", 2, corners)
-    keys = np.concatenate([corners[:, None], *(a for a in (normals, uvs) if a is not None)], axis=1)
-    unique, inverse = np.unique(keys, axis=0, return_inverse=True)
-    points_of = unique[:, 0].astype(np.int64)
-    M = binds[0]
+    counts = np.diff(np.concatenate([[-1], np.flatnonzero(polygon_vertices < 0)]))
     n_influences = max(1, max(np.bincount(np.concatenate([v for _, v, _, _ in influences]), minlength=1)))
     joints = np.zeros((len(control), n_influences), dtype=np.int64)
     weights = np.zeros((len(control), n_influences))
@@ -1364,18 +1347,15 @@ def _skinned_geometry(
         joints[vertices, filled[vertices]] = joint
         weights[vertices, filled[vertices]] = vertex_weights
         filled[vertices] += 1
-    normal_matrix = np.linalg.inv(M[:3, :3]).T
-    placed_normals = None
-    if normals is not None:
-        placed_normals = unique[:, 1:4] @ normal_matrix.T
-        placed_normals /= np.linalg.norm(placed_normals, axis=1, keepdims=True)
-    return SkinnedMesh(
-        name=name,
-        points=control[points_of] @ M[:3, :3].T + M[:3, 3],
-        faces=inverse.reshape(-1)[triangles],
-        joints=joints[points_of],
-        weights=weights[points_of],
-        normals=placed_normals,
-        uvs=None if uvs is None else unique[:, -2:],
+    return from_polygons(
+        name,
+        control,
+        counts,
+        corners,
+        joints,
+        weights,
+        binds[0],
+        normals=_per_corner(elements.get("LayerElementNormal"), "Normals", 3, corners),
+        uvs=_per_corner(elements.get("LayerElementUV"), "UV", 2, corners),
         material=material,
     )

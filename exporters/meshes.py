@@ -94,6 +94,52 @@ class RigMeshes:
         return np.array([names.index(joint) for joint in self.joint_names], dtype=np.int64)
 
 
+def from_polygons(
+    name: str,
+    control_points: FloatArray,
+    counts: IntArray,
+    corners: IntArray,
+    joints: IntArray,
+    weights: FloatArray,
+    T_bind: FloatArray,
+    *,
+    normals: FloatArray | None = None,
+    uvs: FloatArray | None = None,
+    material: int | None = None,
+) -> SkinnedMesh:
+    """A SkinnedMesh of a polygon mesh as FBX and USD hold one: ``counts`` (P,) corners per
+    polygon, ``corners`` (C,) the control point of each corner, ``joints``/``weights`` (N, K)
+    per control point, ``normals`` (C, 3) and ``uvs`` (C, 2) per corner; ``T_bind`` (4, 4) places
+    the control points where the skin binds them. Polygons become triangle fans; a control point
+    becomes one vertex per distinct normal and UV among its corners, in control-point order (so
+    a mesh without such seams keeps its points' order)."""
+    if np.any(counts < 3) or counts.sum() != len(corners):
+        raise FormatError(f"mesh {name!r}: polygons of fewer than three corners, or corners missing")
+    starts = np.cumsum(counts) - counts
+    fan = [
+        np.stack([start + np.zeros(n - 2, int), start + np.arange(1, n - 1), start + np.arange(2, n)], axis=1)
+        for start, n in zip(starts.tolist(), counts.tolist(), strict=True)
+    ]
+    triangles = np.concatenate(fan) if fan else np.zeros((0, 3), dtype=np.int64)
+    keys = np.concatenate([corners[:, None], *(a for a in (normals, uvs) if a is not None)], axis=1)
+    unique, inverse = np.unique(keys, axis=0, return_inverse=True)
+    points_of = unique[:, 0].astype(np.int64)
+    placed_normals = None
+    if normals is not None:
+        placed_normals = unique[:, 1:4] @ np.linalg.inv(T_bind[:3, :3])  # the inverse transpose
+        placed_normals /= np.linalg.norm(placed_normals, axis=1, keepdims=True)
+    return SkinnedMesh(
+        name=name,
+        points=control_points[points_of] @ T_bind[:3, :3].T + T_bind[:3, 3],
+        faces=inverse.reshape(-1)[triangles],
+        joints=joints[points_of],
+        weights=weights[points_of],
+        normals=placed_normals,
+        uvs=None if uvs is None else unique[:, -2:],
+        material=material,
+    )
+
+
 def read(path: Path | str) -> RigMeshes:
     """The skinned meshes of a .gltf/.glb (``gltf.read_meshes``) or .fbx (``fbx.read_meshes``) rig."""
     from . import fbx, gltf  # imported here: both readers build on this module
