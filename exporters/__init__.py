@@ -24,6 +24,7 @@ from physcap.files import write_atomic_group
 from physcap.records import Clip
 
 from . import bvh, fbx, gltf, json_
+from .meshes import CARRIED_RIGS
 
 Encoded = str | bytes | dict[str, bytes]
 Encoder = Callable[..., Encoded]
@@ -116,16 +117,9 @@ def check_writable(path: Path | str) -> None:
 
 # The rig files each format can write the user's character into (its encoder's ``rig`` option):
 # a rig in the output's own format comes back as a copy of its file (meshes, skins, materials,
-# textures) with the new animation; a glTF or FBX rig in another format has its meshes, skin
-# and base colour materials carried across (``meshes.read``).
-_GLTF_RIGS, _USD_RIGS, _FBX_RIGS = (".gltf", ".glb"), (".usd", ".usda", ".usdc", ".usdz"), (".fbx",)
-RIG_FORMATS: dict[str, tuple[str, ...]] = {
-    "gltf": _GLTF_RIGS + _FBX_RIGS,
-    "glb": _GLTF_RIGS + _FBX_RIGS,
-    "usda": _USD_RIGS + _GLTF_RIGS + _FBX_RIGS,
-    "usdc": _USD_RIGS + _GLTF_RIGS + _FBX_RIGS,
-    "fbx": _GLTF_RIGS + _FBX_RIGS,
-}
+# textures) with the new animation; a rig in another of these formats has its meshes, skin and
+# base colour materials carried across (``meshes.read``).
+RIG_FORMATS: dict[str, tuple[str, ...]] = dict.fromkeys(("gltf", "glb", "usda", "usdc", "fbx"), CARRIED_RIGS)
 
 
 def keeps_rig(path: Path | str, rig: Path | str) -> bool:

@@ -40,7 +40,7 @@ from physcap.errors import ConfigError, FormatError
 from physcap.records import Clip, Skeleton
 
 from .axes import R_WORLD_FILE, from_file, json_text, proxies_in_bind_pose, rest_matrices, to_file
-from .meshes import Image, Material, RigMeshes, SkinnedMesh
+from .meshes import GLTF_RIGS, Image, Material, RigMeshes, SkinnedMesh
 from .meshes import read as read_rig_meshes
 from .timing import GRID_TOLERANCE, frame_timing
 
@@ -400,7 +400,7 @@ def _document_for(
         return _document(clip, name, proxies)
     if proxies:
         raise ConfigError("give proxies or a rig, not both: a rig brings its own meshes")
-    if Path(rig).suffix.lower() == ".fbx":  # another format's rig: its meshes carried across
+    if Path(rig).suffix.lower() not in GLTF_RIGS:  # another format's rig: its meshes carried
         carried = read_rig_meshes(rig)
         if sorted(carried.joint_names) != sorted(clip.skeleton.names):
             raise FormatError(

@@ -21,8 +21,9 @@ from physcap.arrays import FloatArray
 from physcap.errors import FormatError
 
 IntArray = NDArray[np.int64]
-# The rig files whose meshes a writer of another format can carry (``read``).
-CARRIED_RIGS = (".gltf", ".glb", ".fbx")
+# Rig files by format; any of them a writer of another format can carry the meshes of (``read``).
+GLTF_RIGS, FBX_RIGS, USD_RIGS = (".gltf", ".glb"), (".fbx",), (".usd", ".usda", ".usdc", ".usdz")
+CARRIED_RIGS = GLTF_RIGS + FBX_RIGS + USD_RIGS
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,12 +142,18 @@ def from_polygons(
 
 
 def read(path: Path | str) -> RigMeshes:
-    """The skinned meshes of a .gltf/.glb (``gltf.read_meshes``) or .fbx (``fbx.read_meshes``) rig."""
-    from . import fbx, gltf  # imported here: both readers build on this module
+    """The skinned meshes of a .gltf/.glb (``gltf.read_meshes``), .fbx (``fbx.read_meshes``) or
+    USD (``usd.read_meshes``) rig."""
+    # Imported here: the readers build on this module, and USD's library is optional.
+    from . import fbx, gltf
 
     suffix = Path(path).suffix.lower()
     if suffix not in CARRIED_RIGS:
         raise FormatError(
             f"rig {path}: meshes are carried from {', '.join(CARRIED_RIGS)} rigs, not {suffix!r}"
         )
-    return fbx.read_meshes(Path(path)) if suffix == ".fbx" else gltf.read_meshes(Path(path))
+    if suffix in USD_RIGS:
+        from . import usd
+
+        return usd.read_meshes(Path(path))
+    return fbx.read_meshes(Path(path)) if suffix in FBX_RIGS else gltf.read_meshes(Path(path))

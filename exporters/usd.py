@@ -45,7 +45,7 @@ from physcap.geometry import matrix_to_quat, quat_to_matrix
 from physcap.records import Clip, Skeleton
 
 from .axes import R_WORLD_FILE, check_units, from_file, proxies_in_bind_pose, rest_matrices, to_file
-from .meshes import CARRIED_RIGS, Material, RigMeshes
+from .meshes import USD_RIGS, Image, Material, RigMeshes, SkinnedMesh, from_polygons
 from .meshes import read as read_rig_meshes
 from .timing import frame_timing
 
@@ -338,9 +338,9 @@ def _stage(
         return stage, {}
     if proxies:
         raise ConfigError("give proxies or a rig, not both: a rig brings its own meshes")
-    if Path(rig).suffix.lower() in CARRIED_RIGS:
-        return _carried_rig_stage(clip, Path(rig), up, metres_per_unit, name)
-    return _rig_stage(clip, rig, name), {}
+    if Path(rig).suffix.lower() in USD_RIGS:  # a USD rig comes back as its own stage
+        return _rig_stage(clip, rig, name), {}
+    return _carried_rig_stage(clip, Path(rig), up, metres_per_unit, name)
 
 
 def _add_proxies(
@@ -499,3 +499,194 @@ def loads(text: str, *, skeleton_path: str | None = None) -> Clip:
     if not ok:
         raise FormatError("not valid .usda text")
     return read_stage(Usd.Stage.Open(layer), skeleton_path)
+
+
+# -- a rig's meshes, for other formats -------------------------------------------------------
+
+_TEXTURE_SUFFIXES = {".png": ".png", ".jpg": ".jpg", ".jpeg": ".jpg"}
+_PREVIEW_DIFFUSE = (0.18, 0.18, 0.18)  # UsdPreviewSurface's diffuseColor where none is authored
+
+
+def read_meshes(path: Path) -> RigMeshes:
+    """The meshes a USD rig's first skeleton skins (``meshes.RigMeshes``, in our world): each
+    skinned Mesh's polygons as triangles (``meshes.from_polygons``), its per-point influences
+    (``skel:jointIndices``/``jointWeights``, constant ones spread to every point, a mesh's own
+    ``skel:joints`` order mapped to the skeleton's), its points placed by its
+    ``geomBindTransform`` and the skeleton prim's transform (the mesh's own transform is not
+    read: UsdSkel skins in the skeleton's space), normals and the ``st`` primvar (or the one
+    its texture reads); the skeleton's ``bindTransforms``; a bound UsdPreviewSurface's
+    ``diffuseColor`` and ``opacity``, or the UsdUVTexture on its ``diffuseColor`` (its
+    ``scale`` the base colour; PNG or JPEG). Blend shapes, dual-quaternion skinning, meshes
+    bound to another skeleton and other textures raise a FormatError naming them."""
+    path = Path(path)
+    try:
+        stage = Usd.Stage.Open(str(path))
+    except Tf.ErrorException as exc:
+        raise FormatError(f"rig {path}: USD cannot open it: {exc}") from exc
+    try:
+        return _usd_rig_meshes(stage)
+    except FormatError as exc:
+        raise FormatError(f"rig {path}: {exc}") from exc
+
+
+def _usd_rig_meshes(stage: Usd.Stage) -> RigMeshes:
+    skel = _first_skeleton(stage, None)
+    cache = UsdSkel.Cache()
+    query = cache.GetSkelQuery(skel)
+    names = _joint_names(skel, query)
+    order = [str(joint) for joint in query.GetJointOrder()]
+    T_world_skel = _as_columns(UsdGeom.XformCache().GetLocalToWorldTransform(skel.GetPrim()))[0]
+    authored = skel.GetBindTransformsAttr().Get()
+    if authored is not None and len(authored) == len(order):
+        bind = _as_columns(authored)
+    else:  # no bind pose: the rest pose binds
+        bind = _as_columns(query.ComputeJointSkelTransforms(Usd.TimeCode.Default(), atRest=True))
+    images: list[Image] = []
+    materials: dict[Sdf.Path, tuple[int, str]] = {}  # material prim -> our material, its UV primvar
+    carried: list[Material] = []
+    meshes = []
+    for root in (UsdSkel.Root(p) for p in stage.Traverse() if p.IsA(UsdSkel.Root)):
+        cache.Populate(root, Usd.PrimDefaultPredicate)
+        for binding in cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate):
+            if binding.GetSkeleton().GetPrim() != skel.GetPrim():
+                raise FormatError(f"meshes are bound to a second skeleton, {binding.GetSkeleton().GetPath()}")
+            for target in binding.GetSkinningTargets():
+                material, _ = UsdShade.MaterialBindingAPI(target.GetPrim()).ComputeBoundMaterial()
+                if material and material.GetPath() not in materials:
+                    materials[material.GetPath()] = (len(carried), _uv_primvar(material))
+                    carried.append(_preview_material_of(material, images))
+                slot = materials[material.GetPath()] if material else (None, "st")
+                meshes.append(_skinned_usd_mesh(target, order, T_world_skel, *slot))
+    in_file = RigMeshes(tuple(names), T_world_skel @ bind, tuple(meshes), tuple(carried), tuple(images))
+    up = UsdGeom.GetStageUpAxis(stage).lower()
+    return in_file.reframed(
+        check_units(up, UsdGeom.GetStageMetersPerUnit(stage)), UsdGeom.GetStageMetersPerUnit(stage)
+    )
+
+
+def _per_corner_values(
+    primvar: UsdGeom.Primvar, counts: np.ndarray, corners: np.ndarray
+) -> FloatArray | None:
+    """A primvar's values (flattened where indexed) at every face corner (C, width)."""
+    if not primvar or not primvar.HasValue():
+        return None
+    values = np.array(primvar.ComputeFlattened(), dtype=np.float64)
+    interpolation = primvar.GetInterpolation()
+    if interpolation in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
+        return values[corners]
+    if interpolation == UsdGeom.Tokens.faceVarying:
+        return values
+    if interpolation == UsdGeom.Tokens.uniform:
+        return values[np.repeat(np.arange(len(counts)), counts)]
+    return np.broadcast_to(values.reshape(1, -1), (len(corners), values.size)).copy()
+
+
+def _skinned_usd_mesh(
+    target: UsdSkel.SkinningQuery,
+    order: list[str],
+    T_world_skel: FloatArray,
+    material: int | None,
+    uv_primvar: str,
+) -> SkinnedMesh:
+    prim = target.GetPrim()
+    what = str(prim.GetPath())
+    if not prim.IsA(UsdGeom.Mesh):
+        raise FormatError(f"{what} is skinned but is no Mesh: only meshes are carried")
+    if target.HasBlendShapes():
+        raise FormatError(f"mesh {what} has blend shapes, which are not carried")
+    if target.GetSkinningMethod() != UsdSkel.Tokens.classicLinear:
+        raise FormatError(
+            f"mesh {what} is skinned by {target.GetSkinningMethod()}: only linear blend skinning is carried"
+        )
+    mesh = UsdGeom.Mesh(prim)
+    points = np.array(mesh.GetPointsAttr().Get(), dtype=np.float64)
+    counts = np.array(mesh.GetFaceVertexCountsAttr().Get(), dtype=np.int64)
+    corners = np.array(mesh.GetFaceVertexIndicesAttr().Get(), dtype=np.int64)
+    influences = target.ComputeVaryingJointInfluences(len(points))
+    if not influences:
+        raise FormatError(f"mesh {what}: its joint influences are not valid")
+    n_influences = target.GetNumInfluencesPerComponent()
+    joints = np.array(influences[0], dtype=np.int64).reshape(len(points), n_influences)
+    weights = np.array(influences[1], dtype=np.float64).reshape(len(points), n_influences)
+    if target.GetJointOrder():  # the mesh's own joint order: into the skeleton's
+        joints = np.array([order.index(str(joint)) for joint in target.GetJointOrder()])[joints]
+    primvars = UsdGeom.PrimvarsAPI(mesh)
+    normals = _per_corner_values(primvars.GetPrimvar("normals"), counts, corners)
+    if normals is None and mesh.GetNormalsAttr().HasValue():
+        values = np.array(mesh.GetNormalsAttr().Get(), dtype=np.float64)
+        normals = values if mesh.GetNormalsInterpolation() == UsdGeom.Tokens.faceVarying else values[corners]
+    uvs = _per_corner_values(primvars.GetPrimvar(uv_primvar), counts, corners)
+    if mesh.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded:  # each polygon's corners reversed
+        starts = np.repeat(np.cumsum(counts) - counts, counts)
+        within = np.arange(len(corners)) - starts
+        flipped = starts + np.repeat(counts, counts) - 1 - within
+        corners = corners[flipped]
+        normals = None if normals is None else normals[flipped]
+        uvs = None if uvs is None else uvs[flipped]
+    T_bind = T_world_skel @ _as_columns(target.GetGeomBindTransform())[0]
+    return from_polygons(
+        prim.GetName(),
+        points,
+        counts,
+        corners,
+        joints,
+        weights,
+        T_bind,
+        normals=normals,
+        uvs=uvs,
+        material=material,
+    )
+
+
+def _uv_primvar(material: UsdShade.Material) -> str:
+    """The primvar the material's base colour texture reads its coordinates from ("st" by default)."""
+    texture = _diffuse_texture(material)
+    st = texture.GetInput("st") if texture else None
+    if st and st.HasConnectedSource():
+        reader = UsdShade.Shader(st.GetConnectedSources()[0][0].source.GetPrim())
+        varname = reader.GetInput("varname")
+        if varname and varname.Get():
+            return str(varname.Get())
+    return "st"
+
+
+def _diffuse_texture(material: UsdShade.Material) -> UsdShade.Shader | None:
+    surface = material.ComputeSurfaceSource()[0]
+    diffuse = surface.GetInput("diffuseColor") if surface else None
+    if not diffuse or not diffuse.HasConnectedSource():
+        return None
+    shader = UsdShade.Shader(diffuse.GetConnectedSources()[0][0].source.GetPrim())
+    return shader if shader.GetIdAttr().Get() == "UsdUVTexture" else None
+
+
+def _preview_material_of(material: UsdShade.Material, images: list[Image]) -> Material:
+    """A bound material's base colour (a UsdPreviewSurface's; white where it has none) and its
+    diffuse texture's image, appended to ``images``."""
+    surface = material.ComputeSurfaceSource()[0]
+    if not surface or surface.GetIdAttr().Get() != "UsdPreviewSurface":
+        return Material(material.GetPrim().GetName(), (1.0, 1.0, 1.0, 1.0))
+    opacity = surface.GetInput("opacity")
+    alpha = float(opacity.Get()) if opacity and opacity.Get() is not None else 1.0
+    diffuse = surface.GetInput("diffuseColor")
+    color = tuple(diffuse.Get()) if diffuse and diffuse.Get() is not None else _PREVIEW_DIFFUSE
+    texture = _diffuse_texture(material)
+    image = None
+    if texture is not None:
+        asset = texture.GetInput("file").Get() if texture.GetInput("file") else None
+        if asset is None or not asset.resolvedPath:
+            raise FormatError(
+                f"texture {getattr(asset, 'path', None)!r} of {material.GetPath()} is not found"
+            )
+        suffix = _TEXTURE_SUFFIXES.get(Path(asset.resolvedPath).suffix.lower())
+        if suffix is None:
+            raise FormatError(f"texture {asset.path!r}: only PNG and JPEG images are carried")
+        images.append(Image(Path(asset.resolvedPath).stem, Path(asset.resolvedPath).read_bytes(), suffix))
+        image = len(images) - 1
+        scale = texture.GetInput("scale")
+        color, alpha = (
+            ((1.0, 1.0, 1.0), alpha)
+            if not scale or scale.Get() is None
+            else (tuple(scale.Get())[:3], alpha * float(scale.Get()[3]))
+        )
+    red, green, blue = (float(c) for c in color)
+    return Material(material.GetPrim().GetName(), (red, green, blue, alpha), image)

@@ -33,6 +33,7 @@ from test_user_rig import (  # noqa: F401  (fixtures)
     skeleton_clip,
     texture_png,
     the_solve,
+    usd_rig,
 )
 
 from physcap import exporters
@@ -147,6 +148,8 @@ def usdskel_skinned(stage: Usd.Stage, frames: list[int]) -> dict[str, np.ndarray
     codes = sorted(query.GetAnimQuery().GetJointTransformTimeSamples())
     R_world_file = R_WORLD_FILE[UsdGeom.GetStageUpAxis(stage).lower()]
     scale = UsdGeom.GetStageMetersPerUnit(stage)
+    # Skinned points are in the skeleton's space: its prim's transform puts them in the world.
+    T_world_skel = np.array(UsdGeom.XformCache().GetLocalToWorldTransform(binding.GetSkeleton().GetPrim())).T
     out = {}
     for target in binding.GetSkinningTargets():
         posed = []
@@ -154,8 +157,36 @@ def usdskel_skinned(stage: Usd.Stage, frames: list[int]) -> dict[str, np.ndarray
             code = Usd.TimeCode(codes[frame])
             points = target.GetPrim().GetAttribute("points").Get()
             assert target.ComputeSkinnedPoints(query.ComputeSkinningTransforms(code), points, code)
-            posed.append(np.array(points, dtype=np.float64) * scale @ R_world_file.T)
+            in_skel = np.array(points, dtype=np.float64)
+            in_file = in_skel @ T_world_skel[:3, :3].T + T_world_skel[:3, 3]
+            posed.append(in_file * scale @ R_world_file.T)
         out[target.GetPrim().GetName()] = np.array(posed)
+    return out
+
+
+def gltf_skinned_meshes(path: Path) -> dict[str, np.ndarray]:
+    """Every skinned mesh's vertices (F, V, 3) in our world, skinned as glTF defines it from
+    pygltflib's view of the file (its joints posed by test_gltf), by mesh node name."""
+    read = PygltflibFile(path)
+    _, world = read.joint_world_matrices()
+    out = {}
+    for node in read.document.nodes:
+        if node.mesh is None:
+            continue
+        (primitive,) = read.document.meshes[node.mesh].primitives
+        sets = [k for k in range(8) if getattr(primitive.attributes, f"JOINTS_{k}", None) is not None]
+        joints = np.concatenate(
+            [read.accessor(getattr(primitive.attributes, f"JOINTS_{k}")) for k in sets], 1
+        )
+        weights = np.concatenate(
+            [read.accessor(getattr(primitive.attributes, f"WEIGHTS_{k}")) for k in sets], 1
+        )
+        inverse_bind = read.accessor(read.document.skins[node.skin].inverseBindMatrices).reshape(-1, 4, 4)
+        skinning = world @ np.swapaxes(inverse_bind, 1, 2)
+        points = read.accessor(primitive.attributes.POSITION)
+        homogeneous = np.append(points, np.ones((len(points), 1)), axis=1)
+        blended = np.einsum("vk,fvkij->fvij", weights, skinning[:, joints.astype(int)])
+        out[node.name] = np.einsum("fvij,vj->fvi", blended, homogeneous)[..., :3] @ R_WORLD_FILE["y"].T
     return out
 
 
@@ -432,6 +463,51 @@ def test_more_than_four_influences_are_carried(wide_rig: Path, tmp_path: Path) -
     )
     assert (rig_weights > 0).sum(axis=1).max() == len(WIDE_WEIGHTS)
     assert len(read["weights"]) == np.count_nonzero(rig_weights)
+
+
+@pytest.fixture(scope="module")
+def usd_carried_rig(tmp_path_factory: pytest.TempPathFactory, blended_rig: Path) -> Path:
+    """The blended rig as a USD rig (Z up, centimetres), written at rest by our USD writer: its
+    mesh bound by vertex influences, a UsdPreviewSurface and its texture beside the file."""
+    skeleton = gltf.read(blended_rig).skeleton
+    rest = Clip(skeleton, np.zeros(1), skeleton.offsets[:1].copy(), skeleton.rest_rotations[None].copy())
+    path = tmp_path_factory.mktemp("usd_rig") / "cmu_rig.usda"
+    exporters.save(rest, path, rig=blended_rig, up="z", metres_per_unit=0.01)
+    return path
+
+
+def test_a_usd_rig_keeps_its_character_in_glb_and_fbx(
+    usd_carried_rig: Path, blended_motion: np.ndarray, tmp_path: Path
+) -> None:
+    solve = the_solve(usd_carried_rig)
+    glb = retarget_cli(usd_carried_rig, tmp_path / "gltf", "gltf")
+    (report,) = khronos_validation([glb])
+    assert report["issues"]["numErrors"] == 0 and report["issues"]["numWarnings"] == 0, report["issues"]
+    assert report["info"]["drawCallCount"] == 1
+    (skinned,) = gltf_skinned_meshes(glb).values()
+    assert np.abs(skinned - blended_motion).max() <= TOLERANCE_M
+    moved = PygltflibFile(glb)
+    (image,) = moved.document.images
+    view = moved.document.bufferViews[image.bufferView]
+    assert moved.blob[view.byteOffset : view.byteOffset + view.byteLength] == texture_png()
+    read = assert_reads_back(retarget_cli(usd_carried_rig, tmp_path / "fbx", "fbx"), solve, 120.0, "E120_FPS")
+    assert read["meshes"][0]["texture"] == texture_png().hex()
+    assert np.abs(np.array(read["skinned"]) - blended_motion).max() <= TOLERANCE_M
+
+
+def test_a_placed_usd_rig_with_rigid_meshes_to_glb(usd_rig: Path, bones: dict, tmp_path: Path) -> None:  # noqa: F811
+    """test_user_rig's USD rig (its skeleton prim moved, each mesh bound wholly to one joint by a
+    constant primvar): the .glb's skinning puts every mesh where UsdSkel skins the rig's own."""
+    glb = retarget_cli(usd_rig, tmp_path / "gltf", "gltf")
+    (report,) = khronos_validation([glb])
+    assert report["issues"]["numErrors"] == 0 and report["issues"]["numWarnings"] == 0, report["issues"]
+    stage = Usd.Stage.Open(str(retarget_cli(usd_rig, tmp_path / "usd", "usd")))
+    got = gltf_skinned_meshes(glb)
+    frames = [0, len(next(iter(got.values()))) - 1]
+    want = usdskel_skinned(stage, frames)
+    assert sorted(got) == sorted(want) == sorted(bones)  # a mesh per bone group, named after its joint
+    for name, posed in want.items():
+        assert np.abs(got[name][frames] - posed).max() <= TOLERANCE_M, name
 
 
 def rewritten(rig: Path, folder: Path, change) -> Path:

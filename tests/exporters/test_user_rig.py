@@ -271,7 +271,8 @@ def test_keeps_rig_says_which_outputs_carry_a_rig() -> None:
     assert exporters.keeps_rig("a.glb", "rig.gltf") and exporters.keeps_rig("a.gltf", "rig.GLB")
     assert exporters.keeps_rig("a.usda", "rig.usdz") and exporters.keeps_rig("a.usdc", "rig.usd")
     assert exporters.keeps_rig("a.usda", "rig.glb") and exporters.keeps_rig("a.fbx", "rig.gltf")
-    assert not exporters.keeps_rig("a.glb", "rig.usda") and not exporters.keeps_rig("a.fbx", "rig.usd")
+    assert exporters.keeps_rig("a.glb", "rig.usda") and exporters.keeps_rig("a.fbx", "rig.fbx")
+    assert not exporters.keeps_rig("a.json", "rig.glb") and not exporters.keeps_rig("a.fbx", "rig.bvh")
     assert not exporters.keeps_rig("a.bvh", "rig.bvh") and not exporters.keeps_rig("a.glb", "rig.toml")
 
 
