@@ -16,6 +16,8 @@ bound to its skeleton. Given a .gltf/.glb or .fbx rig, the layout above skins th
 (``meshes.read``): ``Meshes/<mesh>`` bound to the skeleton by per-vertex joint indices and
 weights, the skeleton's ``bindTransforms`` the rig's bind matrices, ``Materials/<material>`` a
 UsdPreviewSurface of the base colour, its texture an image written beside the file.
+``read_meshes`` reads a USD rig's skinned meshes and materials the other way, for the glTF and
+FBX writers.
 
 Time codes are frames of the rate ``timing.frame_timing`` gives (whole numbers where the clip
 takes a nice rate), and ``timeCodesPerSecond`` and ``framesPerSecond`` are that rate: USD holds

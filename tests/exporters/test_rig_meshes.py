@@ -1,7 +1,8 @@
 """A rig's character carried into another format: retargeted onto the skinned rig of
 test_user_rig (the CMU skeleton of 02_01, a cylinder per bone, an armature node, a texture),
 here with every vertex blended between its bone's joint and that joint's parent (or over six
-joints), as .gltf, .glb or an FBX rig, and written as USD, FBX or glTF, the output skins the
+joints), as .gltf, .glb, an FBX rig or a USD rig, and written in another of glTF, USD and FBX,
+the output skins the
 rig's mesh with the new motion where glTF skinning of the same motion puts it (pygltflib's view
 of the .glb the CLI writes for the glTF rig), its joints where the solve puts them, with the
 rig's bind matrices, rest pose and texture. USD is read by UsdSkel and UsdValidation, FBX by
