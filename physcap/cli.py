@@ -197,9 +197,9 @@ def retarget(
         typer.Option(
             help="Target rig: BVH, USD, glTF, FBX or a .toml/.json description. A "
             "glTF rig written as gltf, or a USD rig as usd, comes back whole: its "
-            "meshes, skins, materials and textures, moving; a glTF or FBX rig "
-            "written as another of gltf, usd, fbx carries its meshes, skin and "
-            "base colour texture."
+            "meshes, skins, materials and textures, moving; a glTF, USD or FBX "
+            "rig written as another of gltf, usd, fbx carries its meshes, skin "
+            "and base colour texture."
         ),
     ],
     out: Annotated[Path, typer.Option(help="Folder for the retargeted clips.")],
@@ -336,8 +336,8 @@ def capture(
         typer.Option(
             help="Retarget onto this rig (BVH, USD, glTF, FBX, .toml/.json) as "
             "frames come; exports and the stream carry the rig "
-            "(without the body); .gltf/.glb, USD and .fbx exports of a glTF "
-            "or FBX rig and USD exports of a USD rig carry its own meshes."
+            "(without the body); .gltf/.glb, USD and .fbx exports of a "
+            "glTF, USD or FBX rig carry its own meshes."
         ),
     ] = None,
     map: Annotated[str | None, typer.Option(help="Joint map for --rig: a preset name or a map file.")] = None,
