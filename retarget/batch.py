@@ -10,8 +10,9 @@ Each source's rig is its own skeleton, mapped with ``Options.source_map`` or by
 
 Onto a glTF/GLB rig written as glTF, or a USD rig written as USD (``exporters.keeps_rig``), the
 output is a copy of the rig's file (its meshes, skins, materials and textures, rest pose and
-bind matrices untouched) with the new animation on its own joints; a glTF/GLB rig written as
-USD carries its meshes, skin and base colour materials across; otherwise the rig's skeleton.
+bind matrices untouched) with the new animation on its own joints; a glTF/GLB, USD or FBX rig
+written in another of those formats carries its meshes, skin and base colour materials across;
+BVH and JSON outputs hold the rig's skeleton.
 """
 
 from __future__ import annotations
