@@ -1,5 +1,5 @@
 """A rig's skinned meshes as plain arrays: what a writer needs to carry a user's character from
-the rig's own format into another one (a glTF rig written as USD or FBX).
+the rig's own format into another one (a glTF, FBX or USD rig written as another of them).
 
 Everything is in our Z-up metre world, as clips are; a writer moves it into its file's axes and
 units with ``reframed``, as ``axes.to_file`` moves a clip. Skinning is linear blend skinning in
@@ -20,7 +20,6 @@ from numpy.typing import NDArray
 from physcap.arrays import FloatArray
 from physcap.errors import FormatError
 
-IntArray = NDArray[np.int64]
 # Rig files by format; any of them a writer of another format can carry the meshes of (``read``).
 GLTF_RIGS, FBX_RIGS, USD_RIGS = (".gltf", ".glb"), (".fbx",), (".usd", ".usda", ".usdc", ".usdz")
 CARRIED_RIGS = GLTF_RIGS + FBX_RIGS + USD_RIGS
@@ -54,8 +53,8 @@ class SkinnedMesh:
 
     name: str
     points: FloatArray
-    faces: IntArray
-    joints: IntArray
+    faces: NDArray[np.int64]
+    joints: NDArray[np.int64]
     weights: FloatArray
     normals: FloatArray | None = None
     uvs: FloatArray | None = None
@@ -90,7 +89,7 @@ class RigMeshes:
         )
         return replace(self, bind=bind, meshes=meshes)
 
-    def joint_order(self, names: tuple[str, ...]) -> IntArray:
+    def joint_order(self, names: tuple[str, ...]) -> NDArray[np.int64]:
         """For each of ``joint_names``, its index in ``names`` (a writer's skeleton order)."""
         return np.array([names.index(joint) for joint in self.joint_names], dtype=np.int64)
 
@@ -98,9 +97,9 @@ class RigMeshes:
 def from_polygons(
     name: str,
     control_points: FloatArray,
-    counts: IntArray,
-    corners: IntArray,
-    joints: IntArray,
+    counts: NDArray[np.int64],
+    corners: NDArray[np.int64],
+    joints: NDArray[np.int64],
     weights: FloatArray,
     T_bind: FloatArray,
     *,
