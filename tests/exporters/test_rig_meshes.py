@@ -496,6 +496,28 @@ def test_a_usd_rig_keeps_its_character_in_glb_and_fbx(
     assert np.abs(np.array(read["skinned"]) - blended_motion).max() <= TOLERANCE_M
 
 
+def test_a_left_handed_usd_mesh_keeps_its_front_faces(usd_carried_rig: Path, tmp_path: Path) -> None:
+    """The same mesh authored left-handed (each face's corners reversed) gives the same triangles."""
+    stage = Usd.Stage.Open(str(usd_carried_rig))
+    (mesh,) = [UsdGeom.Mesh(p) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
+    corners = np.array(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3)
+    mesh.GetFaceVertexIndicesAttr().Set(corners[:, ::-1].ravel().tolist())
+    mesh.GetOrientationAttr().Set(UsdGeom.Tokens.leftHanded)
+    st = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("st")
+    assert st.GetInterpolation() == UsdGeom.Tokens.vertex  # per point: unchanged by the reversal
+    flipped = tmp_path / "left_handed.usda"
+    stage.GetRootLayer().Export(str(flipped))
+    texture = usd_carried_rig.parent / "cmu_rig_skin.png"
+    (tmp_path / texture.name).write_bytes(texture.read_bytes())  # where its asset path points
+    solve = the_solve(usd_carried_rig)
+    for rig, name in ((usd_carried_rig, "right.glb"), (flipped, "left.glb")):
+        exporters.save(solve, tmp_path / name, rig=rig)
+    right, left = PygltflibFile(tmp_path / "right.glb"), PygltflibFile(tmp_path / "left.glb")
+    indices = right.document.meshes[0].primitives[0].indices
+    assert np.array_equal(left.accessor(indices), right.accessor(indices))
+    assert np.array_equal(left.accessor(indices).reshape(-1, 3), corners)
+
+
 def test_a_placed_usd_rig_with_rigid_meshes_to_glb(usd_rig: Path, bones: dict, tmp_path: Path) -> None:  # noqa: F811
     """test_user_rig's USD rig (its skeleton prim moved, each mesh bound wholly to one joint by a
     constant primvar): the .glb's skinning puts every mesh where UsdSkel skins the rig's own."""
