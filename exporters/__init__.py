@@ -24,6 +24,7 @@ from physcap.files import write_atomic_group
 from physcap.records import Clip
 
 from . import bvh, fbx, gltf, json_
+from .meshes import CARRIED_RIGS
 
 Encoded = str | bytes | dict[str, bytes]
 Encoder = Callable[..., Encoded]
@@ -114,15 +115,11 @@ def check_writable(path: Path | str) -> None:
         raise ConfigError(f"cannot write {path}: folder {path.parent} does not exist")
 
 
-# The rig files each format can write the user's character into: a copy of the rig's own file
-# (meshes, skins, materials, textures) with the new animation (its encoder's ``rig`` option).
-_GLTF_RIGS, _USD_RIGS = (".gltf", ".glb"), (".usd", ".usda", ".usdc", ".usdz")
-RIG_FORMATS: dict[str, tuple[str, ...]] = {
-    "gltf": _GLTF_RIGS,
-    "glb": _GLTF_RIGS,
-    "usda": _USD_RIGS,
-    "usdc": _USD_RIGS,
-}
+# The rig files each format can write the user's character into (its encoder's ``rig`` option):
+# a rig in the output's own format comes back as a copy of its file (meshes, skins, materials,
+# textures) with the new animation; a rig in another of these formats has its meshes, skin and
+# base colour materials carried across (``meshes.read``).
+RIG_FORMATS: dict[str, tuple[str, ...]] = dict.fromkeys(("gltf", "glb", "usda", "usdc", "fbx"), CARRIED_RIGS)
 
 
 def keeps_rig(path: Path | str, rig: Path | str) -> bool:

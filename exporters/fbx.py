@@ -34,7 +34,11 @@ Optionally a body (``proxies``: a mesh per joint in that joint's frame, as
 ``Geometry`` holds every proxy placed at the bind pose (with vertex normals), deformed by one
 ``Skin`` with a ``Cluster`` per proxy: its vertices, weight one, bound to its joint
 (``TransformLink`` the joint's bind matrix, ``Transform`` its inverse: the mesh lies at the
-origin), so the body moves rigidly with the skeleton.
+origin), so the body moves rigidly with the skeleton. Or a glTF rig's meshes (``rig``, read by
+``gltf.read_meshes``): a ``Mesh`` model per primitive, laid out the same way, with UVs, a
+``Cluster`` per joint it has weight on, bound at the rig's bind matrices (the ``BindPose`` too),
+and a Lambert ``Material`` of the base colour whose texture's image is embedded (a ``Video``'s
+``Content``).
 
 Read (``read``, ``loads``): the LimbNode models of a binary FBX 7.x file as the skeleton and the
 first take's Lcl Translation and Lcl Rotation curves, each joint's local rotation
@@ -51,7 +55,9 @@ from __future__ import annotations
 
 import struct
 import zlib
+from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -65,6 +71,8 @@ from physcap.records import Clip, Skeleton
 
 from .axes import R_WORLD_FILE, euler_degrees, reframe, rest_matrices, to_file
 from .json_ import FBX_TICKS_PER_SECOND, TIME_MODES
+from .meshes import Image, Material, RigMeshes, SkinnedMesh, from_polygons
+from .meshes import read as read_rig_meshes
 from .timing import FrameTiming, frame_timing
 
 if TYPE_CHECKING:
@@ -346,75 +354,96 @@ def _matrix(T: FloatArray) -> bytes:
     return _array(np.ascontiguousarray(T.T).ravel().astype("<f8"))
 
 
-def _body(
-    proxies: Mapping[str, trimesh.Trimesh],
-    names: Sequence[str],
-    world_rest: FloatArray,
-    file_from_world: FloatArray,
-    model_ids: Sequence[int],
+@dataclass(frozen=True, slots=True)
+class _Influence:
+    """A cluster: the vertices joint ``joint`` moves, their weights, and that joint's bind transform."""
+
+    joint: int
+    vertices: np.ndarray
+    weights: np.ndarray
+    bind: FloatArray
+
+
+def _layer_element(kind: str, mapping: str, reference: str, *data: _Node) -> _Node:
+    return _Node(
+        kind,
+        _i32(0),
+        children=[
+            _Node("Version", _i32(101)),
+            _Node("Name", _text("")),
+            _Node("MappingInformationType", _text(mapping)),
+            _Node("ReferenceInformationType", _text(reference)),
+            *data,
+        ],
+    )
+
+
+def _mesh(
+    name: str,
+    points: FloatArray,
+    faces: np.ndarray,
+    normals: FloatArray | None,
+    uvs: FloatArray | None,
+    has_material: bool,
+    influences: Sequence[_Influence],
+    joints: tuple[Sequence[str], Sequence[int]],
     new_id: Callable[[], int],
     connect: Callable[..., None],
 ) -> tuple[list[_Node], int]:
-    """The body's Model, Geometry, Skin and Clusters (module docstring), and its model's id."""
-    unknown = sorted(set(proxies) - set(names))
-    if unknown:
-        raise FormatError(f"proxy meshes for joints the skeleton lacks: {', '.join(unknown)}")
-    points, normals, polygons, clusters = [], [], [], []
-    start = 0
-    rotation = file_from_world / np.linalg.norm(file_from_world[:, 0])
-    for joint, mesh in proxies.items():
-        j = names.index(joint)
-        placed = world_rest[j, :3, :3]
-        local = np.asarray(mesh.vertices, dtype=np.float64) @ file_from_world.T
-        points.append(local @ placed.T + world_rest[j, :3, 3])
-        normals.append(np.asarray(mesh.vertex_normals, dtype=np.float64) @ rotation.T @ placed.T)
-        faces = np.asarray(mesh.faces, dtype=np.int64) + start
-        faces[:, -1] = ~faces[:, -1]  # a polygon's last index is stored as -(index + 1)
-        polygons.append(faces.ravel())
-        clusters.append((j, np.arange(start, start + len(mesh.vertices))))
-        start += len(mesh.vertices)
+    """A ``Mesh`` model at the scene's root (an identity transform, so each cluster's
+    ``Transform`` is its ``TransformLink``'s inverse), its ``Geometry`` of triangles with any
+    vertex normals, UVs (by polygon vertex) and material slot, deformed by one ``Skin`` with a
+    ``Cluster`` per influence, named after its joint (``joints``: names and model ids); its
+    nodes and its model's id."""
+    names, model_ids = joints
+    polygons = np.array(faces, dtype=np.int64)
+    polygons[:, -1] = ~polygons[:, -1]  # a polygon's last index is stored as -(index + 1)
+    elements: list[_Node] = []
+    if normals is not None:
+        elements.append(
+            _layer_element(
+                "LayerElementNormal",
+                "ByVertice",
+                "Direct",
+                _Node("Normals", _array(normals.ravel().astype("<f8"))),
+            )
+        )
+    if uvs is not None:
+        elements.append(
+            _layer_element(
+                "LayerElementUV",
+                "ByPolygonVertex",
+                "IndexToDirect",
+                _Node("UV", _array(uvs.ravel().astype("<f8"))),
+                _Node("UVIndex", _array(np.asarray(faces).ravel().astype("<i4"))),
+            )
+        )
+    if has_material:
+        materials = _Node("Materials", _array(np.zeros(1, "<i4")))
+        elements.append(_layer_element("LayerElementMaterial", "AllSame", "IndexToDirect", materials))
+    layer = [
+        _Node("LayerElement", children=[_Node("Type", _text(e.name.decode())), _Node("TypedIndex", _i32(0))])
+        for e in elements
+    ]
     geometry_id, model_id, skin_id = new_id(), new_id(), new_id()
     nodes = [
         _Node(
             "Geometry",
             _i64(geometry_id),
-            _object_name("body", "Geometry"),
+            _object_name(name, "Geometry"),
             _text("Mesh"),
             children=[
                 _Node("GeometryVersion", _i32(124)),
-                _Node("Vertices", _array(np.concatenate(points).ravel().astype("<f8"))),
-                _Node("PolygonVertexIndex", _array(np.concatenate(polygons).astype("<i4"))),
-                _Node(
-                    "LayerElementNormal",
-                    _i32(0),
-                    children=[
-                        _Node("Version", _i32(101)),
-                        _Node("Name", _text("")),
-                        _Node("MappingInformationType", _text("ByVertice")),
-                        _Node("ReferenceInformationType", _text("Direct")),
-                        _Node("Normals", _array(np.concatenate(normals).ravel().astype("<f8"))),
-                    ],
-                ),
-                _Node(
-                    "Layer",
-                    _i32(0),
-                    children=[
-                        _Node("Version", _i32(100)),
-                        _Node(
-                            "LayerElement",
-                            children=[
-                                _Node("Type", _text("LayerElementNormal")),
-                                _Node("TypedIndex", _i32(0)),
-                            ],
-                        ),
-                    ],
-                ),
+                _Node("Vertices", _array(np.asarray(points).ravel().astype("<f8"))),
+                _Node("PolygonVertexIndex", _array(polygons.ravel().astype("<i4"))),
+                *elements,
+                _Node("Layer", _i32(0), children=[_Node("Version", _i32(100)), *layer]),
             ],
         ),
         _Node(
             "Model",
             _i64(model_id),
-            _object_name("body", "Model"),
+            _object_name(name, "Model"),
             _text("Mesh"),
             children=[
                 _Node("Version", _i32(232)),
@@ -426,7 +455,7 @@ def _body(
         _Node(
             "Deformer",
             _i64(skin_id),
-            _object_name("body", "Deformer"),
+            _object_name(name, "Deformer"),
             _text("Skin"),
             children=[
                 _Node("Version", _i32(101)),
@@ -437,28 +466,181 @@ def _body(
     connect("OO", geometry_id, model_id)
     connect("OO", model_id, 0)
     connect("OO", skin_id, geometry_id)
-    for j, vertices in clusters:
+    for influence in influences:
         cluster_id = new_id()
-        cluster = _object_name(names[j], "SubDeformer")
         nodes.append(
             _Node(
                 "Deformer",
                 _i64(cluster_id),
-                cluster,
+                _object_name(names[influence.joint], "SubDeformer"),
                 _text("Cluster"),
                 children=[
                     _Node("Version", _i32(100)),
                     _Node("UserData", _text(""), _text("")),
-                    _Node("Indexes", _array(vertices.astype("<i4"))),
-                    _Node("Weights", _array(np.ones(len(vertices), "<f8"))),
-                    _Node("Transform", _matrix(np.linalg.inv(world_rest[j]))),
-                    _Node("TransformLink", _matrix(world_rest[j])),
+                    _Node("Indexes", _array(influence.vertices.astype("<i4"))),
+                    _Node("Weights", _array(influence.weights.astype("<f8"))),
+                    _Node("Transform", _matrix(np.linalg.inv(influence.bind))),
+                    _Node("TransformLink", _matrix(influence.bind)),
                 ],
             )
         )
         connect("OO", cluster_id, skin_id)
-        connect("OO", model_ids[j], cluster_id)
+        connect("OO", model_ids[influence.joint], cluster_id)
     return nodes, model_id
+
+
+def _body(
+    proxies: Mapping[str, trimesh.Trimesh],
+    names: Sequence[str],
+    world_rest: FloatArray,
+    file_from_world: FloatArray,
+    model_ids: Sequence[int],
+    new_id: Callable[[], int],
+    connect: Callable[..., None],
+) -> tuple[list[_Node], list[int]]:
+    """The body (module docstring): every proxy in one mesh, a cluster of weight one per proxy."""
+    unknown = sorted(set(proxies) - set(names))
+    if unknown:
+        raise FormatError(f"proxy meshes for joints the skeleton lacks: {', '.join(unknown)}")
+    points, normals, faces, influences = [], [], [], []
+    start = 0
+    rotation = file_from_world / np.linalg.norm(file_from_world[:, 0])
+    for joint, mesh in proxies.items():
+        j = names.index(joint)
+        placed = world_rest[j, :3, :3]
+        local = np.asarray(mesh.vertices, dtype=np.float64) @ file_from_world.T
+        points.append(local @ placed.T + world_rest[j, :3, 3])
+        normals.append(np.asarray(mesh.vertex_normals, dtype=np.float64) @ rotation.T @ placed.T)
+        faces.append(np.asarray(mesh.faces, dtype=np.int64) + start)
+        vertices = np.arange(start, start + len(mesh.vertices))
+        influences.append(_Influence(j, vertices, np.ones(len(vertices)), world_rest[j]))
+        start += len(mesh.vertices)
+    nodes, model_id = _mesh(
+        "body",
+        np.concatenate(points),
+        np.concatenate(faces),
+        np.concatenate(normals),
+        None,
+        False,
+        influences,
+        (names, model_ids),
+        new_id,
+        connect,
+    )
+    return nodes, [model_id]
+
+
+def _rig_meshes(
+    meshes: RigMeshes,
+    names: Sequence[str],
+    model_ids: Sequence[int],
+    new_id: Callable[[], int],
+    connect: Callable[..., None],
+) -> tuple[list[_Node], list[int]]:
+    """A rig's meshes (``meshes.RigMeshes`` in the file's frame), each a mesh whose clusters
+    are the joints it has weight on, bound at the rig's bind transforms, with its material:
+    a Lambert of the base colour, its image embedded in a ``Video``'s ``Content``."""
+    order = meshes.joint_order(tuple(names))
+    nodes: list[_Node] = []
+    mesh_ids: list[int] = []
+    material_ids = [new_id() for _ in meshes.materials]
+    texture_ids = [new_id() for _ in meshes.images]
+    for image, texture_id in zip(meshes.images, texture_ids, strict=True):
+        video_id, file_name = new_id(), f"{image.name}{image.suffix}"
+        nodes.append(
+            _Node(
+                "Video",
+                _i64(video_id),
+                _object_name(image.name, "Video"),
+                _text("Clip"),
+                children=[
+                    _Node("Type", _text("Clip")),
+                    _properties(_p("Path", "KString", "XRefUrl", "", _text(file_name))),
+                    _Node("UseMipMap", _i32(0)),
+                    _Node("Filename", _text(file_name)),
+                    _Node("RelativeFilename", _text(file_name)),
+                    _Node("Content", _raw(image.data)),
+                ],
+            )
+        )
+        nodes.append(
+            _Node(
+                "Texture",
+                _i64(texture_id),
+                _object_name(image.name, "Texture"),
+                _text(""),
+                children=[
+                    _Node("Type", _text("TextureVideoClip")),
+                    _Node("Version", _i32(202)),
+                    _Node("TextureName", _object_name(image.name, "Texture")),
+                    _Node("Media", _object_name(image.name, "Video")),
+                    _Node("FileName", _text(file_name)),
+                    _Node("RelativeFilename", _text(file_name)),
+                    _Node("ModelUVTranslation", _f64(0.0), _f64(0.0)),
+                    _Node("ModelUVScaling", _f64(1.0), _f64(1.0)),
+                    _Node("Texture_Alpha_Source", _text("None")),
+                    _Node("Cropping", _i32(0), _i32(0), _i32(0), _i32(0)),
+                ],
+            )
+        )
+        connect("OO", video_id, texture_id)
+    for material, material_id in zip(meshes.materials, material_ids, strict=True):
+        red, green, blue, alpha = material.base_color
+        nodes.append(
+            _Node(
+                "Material",
+                _i64(material_id),
+                _object_name(material.name, "Material"),
+                _text(""),
+                children=[
+                    _Node("Version", _i32(102)),
+                    _Node("ShadingModel", _text("lambert")),
+                    _Node("MultiLayer", _i32(0)),
+                    _properties(
+                        _p("DiffuseColor", "Color", "", "A", _f64(red), _f64(green), _f64(blue)),
+                        _p("DiffuseFactor", "Number", "", "A", _f64(1.0)),
+                        _p("TransparencyFactor", "Number", "", "A", _f64(1.0 - alpha)),
+                    ),
+                ],
+            )
+        )
+        if material.image is not None:
+            connect("OP", texture_ids[material.image], material_id, "DiffuseColor")
+    for mesh in meshes.meshes:
+        influences = []
+        for k in np.unique(mesh.joints[mesh.weights > 0.0]):
+            weights = np.where(mesh.joints == k, mesh.weights, 0.0).sum(axis=1)
+            vertices = np.flatnonzero(weights > 0.0)
+            influences.append(_Influence(int(order[k]), vertices, weights[vertices], meshes.bind[k]))
+        mesh_nodes, mesh_id = _mesh(
+            mesh.name,
+            mesh.points,
+            mesh.faces,
+            mesh.normals,
+            mesh.uvs,
+            mesh.material is not None,
+            influences,
+            (names, model_ids),
+            new_id,
+            connect,
+        )
+        nodes += mesh_nodes
+        mesh_ids.append(mesh_id)
+        if mesh.material is not None:
+            connect("OO", material_ids[mesh.material], mesh_id)
+    return nodes, mesh_ids
+
+
+def _rig_meshes_in_file(rig: Path, names: Sequence[str], up: str, metres_per_unit: float) -> RigMeshes:
+    """The rig's meshes (``meshes.read``) in the file's axes and units; refused where its joints
+    are not ``names``."""
+    meshes = read_rig_meshes(rig)
+    if sorted(meshes.joint_names) != sorted(names):
+        raise FormatError(
+            f"rig {rig}: its skin's joints ({len(meshes.joint_names)}) are not the clip's "
+            f"({len(names)}): retarget onto this rig first"
+        )
+    return meshes.reframed(R_WORLD_FILE[up].T, 1.0 / metres_per_unit)
 
 
 def dumps(
@@ -469,10 +651,14 @@ def dumps(
     metres_per_unit: float | None = None,
     rotation_order: str = "XYZ",
     proxies: Mapping[str, trimesh.Trimesh] | None = None,
+    rig: Path | None = None,
     name: str = "Take 001",
 ) -> bytes:
     """The clip as a binary FBX file's bytes; ``target`` "unity" or "unreal", ``proxies`` meshes in
-    link frames keyed by joint name (module docstring)."""
+    link frames keyed by joint name, or ``rig`` a .gltf/.glb rig (the clip retargeted onto it)
+    whose meshes, skin and materials the file carries (module docstring)."""
+    if proxies and rig is not None:
+        raise ConfigError("give proxies or a rig, not both: a rig brings its own meshes")
     if target not in TARGETS:
         raise ConfigError(f"FBX target must be one of {', '.join(TARGETS)}, got {target!r}")
     order = rotation_order.upper()
@@ -543,12 +729,20 @@ def dumps(
         connect("OO", attribute_id, model_ids[j])
         connect("OO", model_ids[j], 0 if parents[j] < 0 else model_ids[parents[j]])
 
-    bound = list(zip(model_ids, world_rest, strict=True))
+    bind = world_rest
+    mesh_ids: list[int] = []
     if proxies:
         file_from_world = R_WORLD_FILE[up].T / metres_per_unit
-        body, body_id = _body(proxies, names, world_rest, file_from_world, model_ids, new_id, connect)
+        body, mesh_ids = _body(proxies, names, world_rest, file_from_world, model_ids, new_id, connect)
         objects += body
-        bound.append((body_id, np.eye(4)))
+    elif rig is not None:
+        meshes = _rig_meshes_in_file(Path(rig), names, up, metres_per_unit)
+        bind = world_rest.copy()
+        bind[meshes.joint_order(names)] = meshes.bind
+        carried, mesh_ids = _rig_meshes(meshes, names, model_ids, new_id, connect)
+        objects += carried
+    # The bind pose: each joint where its clusters bind it, each mesh at the origin.
+    bound = [*zip(model_ids, bind, strict=True), *((mesh_id, np.eye(4)) for mesh_id in mesh_ids)]
     pose_nodes = [
         _Node("PoseNode", children=[_Node("Node", _i64(model_id)), _Node("Matrix", _matrix(T))])
         for model_id, T in bound
@@ -625,17 +819,7 @@ def dumps(
     for j in range(n_joints):
         animate(j, "Lcl Rotation", "R", angles[:, j])
 
-    counts = {
-        "Model": n_joints,
-        "NodeAttribute": n_joints,
-        "Pose": 1,
-        "AnimationStack": 1,
-        "AnimationLayer": 1,
-        "AnimationCurveNode": n_joints + 1,
-        "AnimationCurve": 3 * (n_joints + 1),
-    }
-    if proxies:
-        counts |= {"Model": n_joints + 1, "Geometry": 1, "Deformer": 1 + len(proxies)}
+    counts = Counter(node.name.decode() for node in objects)
     definitions = _Node(
         "Definitions",
         children=[
@@ -819,7 +1003,11 @@ def loads(data: bytes) -> Clip:
         raise FormatError(f"FBX: malformed document ({type(exc).__name__}: {exc})") from exc
 
 
-def _clip(top: dict[str, _Record]) -> Clip:
+_Link = tuple[str, int, int, str | None]  # a connection: kind, child, parent, property
+
+
+def _graph(top: dict[str, _Record]) -> tuple[dict[str, list[object]], float, dict[int, _Record], list[_Link]]:
+    """A file's settings, metres per unit, objects by id and connections."""
     if "Objects" not in top:
         raise FormatError("FBX has no Objects")
     settings = top["GlobalSettings"].props70() if "GlobalSettings" in top else {}
@@ -834,8 +1022,30 @@ def _clip(top: dict[str, _Record]) -> Clip:
         )
         for c in (top["Connections"].children if "Connections" in top else [])
     ]
+    return settings, metres_per_unit, objects, links
+
+
+def _object_label(record: _Record) -> str:
+    """An object's own name, without the binary format's ``\x00\x01Class``."""
+    return str(record.properties[1]).split("\x00\x01")[0]
+
+
+def _model_parents(objects: dict[int, _Record], links: list[_Link], models: Sequence[int]) -> dict[int, int]:
+    """Each of ``models``' parent in the scene: the model (or the root, 0) it is connected to;
+    a bone is also connected to the clusters it moves, which are not its parents."""
+    return {
+        child: parent
+        for kind, child, parent, _ in links
+        if kind == "OO"
+        and child in models
+        and (parent == 0 or getattr(objects.get(parent), "name", "") == "Model")
+    }
+
+
+def _clip(top: dict[str, _Record]) -> Clip:
+    settings, metres_per_unit, objects, links = _graph(top)
     models = [i for i, r in objects.items() if r.name == "Model" and r.properties[2] in _SKELETON_TYPES]
-    parent_of = {child: parent for kind, child, parent, _ in links if kind == "OO" and child in models}
+    parent_of = _model_parents(objects, links, models)
     roots = [m for m in models if parent_of.get(m) not in models]
     if len(roots) != 1:
         raise FormatError(f"FBX skeleton: {len(roots)} root LimbNodes; a Skeleton has one root")
@@ -883,7 +1093,7 @@ def _clip(top: dict[str, _Record]) -> Clip:
     names = []
     for k, model in enumerate(order):
         record = objects[model]
-        names.append(str(record.properties[1]).split("\x00\x01")[0])
+        names.append(_object_label(record))
         props = record.props70()
         if not np.allclose(np.asarray(props.get("Lcl Scaling", [1.0, 1.0, 1.0]), dtype=float), 1.0):
             raise FormatError(f"FBX joint {names[-1]!r} is scaled; a Clip holds rigid joints only")
@@ -908,3 +1118,244 @@ def read(path: Path) -> Clip:
         return loads(data)
     except FormatError as exc:
         raise FormatError(f"{path}: {exc}") from exc
+
+
+# -- a rig's meshes, for other formats -------------------------------------------------------
+
+_IMAGE_SUFFIXES = {".png": ".png", ".jpg": ".jpg", ".jpeg": ".jpg"}
+
+
+def read_meshes(path: Path) -> RigMeshes:
+    """The skinned meshes of a binary FBX rig (``meshes.RigMeshes``, in our world): each Mesh
+    model's Geometry, triangulated (fans), split where a control point has several normals or
+    UVs, skinned by its Skin's clusters; each joint bound at its cluster's ``TransformLink``
+    (else its BindPose matrix, else its rest pose); the model's first Lambert/Phong
+    ``DiffuseColor`` and its texture's image (embedded ``Content`` or a PNG/JPEG file beside the
+    rig). Each mesh lies where its clusters bind it (``TransformLink * Transform``; the mesh
+    model's own transform is not read, as skinning ignores it). A mesh without a skin or with
+    blend shapes, several materials on one mesh, an image that is not PNG or JPEG, or a skeleton
+    under a transformed node (which ``loads`` does not fold in) raise a FormatError naming it."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise FormatError(f"cannot read {path}: {exc.strerror}") from exc
+    try:
+        return _meshes({record.name: record for record in _records(data)}, path.parent)
+    except FormatError as exc:
+        raise FormatError(f"rig {path}: {exc}") from exc
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError) as exc:
+        raise FormatError(f"rig {path}: malformed FBX ({type(exc).__name__}: {exc})") from exc
+
+
+def _read_matrix(values: object) -> FloatArray:
+    return np.asarray(values, dtype=np.float64).reshape(4, 4).T  # stored column by column
+
+
+def _meshes(top: dict[str, _Record], folder: Path) -> RigMeshes:
+    settings, metres_per_unit, objects, links = _graph(top)
+    joints = [i for i, r in objects.items() if r.name == "Model" and r.properties[2] in _SKELETON_TYPES]
+    if not joints:
+        raise FormatError("FBX has no LimbNode skeleton")
+    children_of: dict[int, list[tuple[int, str | None]]] = {}
+    for _, child, parent, prop in links:
+        children_of.setdefault(parent, []).append((child, prop))
+
+    def linked(parent: int, name: str, subclass: str | None = None, prop: str | None = None) -> list[int]:
+        """The objects called ``name`` (of ``subclass``) connected to ``parent`` (on ``prop``)."""
+        return [
+            child
+            for child, on in children_of.get(parent, [])
+            if child in objects
+            and objects[child].name == name
+            and (subclass is None or objects[child].properties[2] == subclass)
+            and (prop is None or on == prop)
+        ]
+
+    parent_of = _model_parents(objects, links, joints)
+    for above in {parent_of.get(j, 0) for j in joints} - set(joints) - {0}:
+        props = objects[above].props70()
+        moved = any(
+            not np.allclose(np.asarray(props.get(key, [default] * 3), float), default)
+            for key, default in (
+                ("Lcl Translation", 0.0),
+                ("Lcl Rotation", 0.0),
+                ("Lcl Scaling", 1.0),
+                ("PreRotation", 0.0),
+                ("PostRotation", 0.0),
+            )
+        )
+        if moved:
+            raise FormatError(
+                f"its skeleton hangs under {_object_label(objects[above])!r}, whose transform the FBX "
+                "reader does not fold in: apply it to the skeleton first"
+            )
+    bind = _rest_worlds(objects, links, joints)
+    for pose in (r for r in objects.values() if r.name == "Pose"):
+        for node in pose.children:
+            joint = int(node.child("Node").properties[0]) if node.name == "PoseNode" else None
+            if joint in joints:
+                bind[joints.index(joint)] = _read_matrix(node.child("Matrix").properties[0])
+    materials: dict[int, int] = {}  # Material object -> our material
+    images: list[Image] = []
+    carried: list[Material] = []
+    meshes = []
+    for model in (i for i, r in objects.items() if r.name == "Model" and r.properties[2] == "Mesh"):
+        name = _object_label(objects[model])
+        skins = [
+            skin for geometry in linked(model, "Geometry") for skin in linked(geometry, "Deformer", "Skin")
+        ]
+        if not skins:
+            raise FormatError(f"mesh {name!r} has no Skin: only skinned meshes are carried")
+        if any(linked(geometry, "Deformer", "BlendShape") for geometry in linked(model, "Geometry")):
+            raise FormatError(f"mesh {name!r} has blend shapes, which are not carried")
+        (geometry,) = linked(model, "Geometry")
+        influences = []
+        for cluster in linked(skins[0], "Deformer", "Cluster"):
+            record = objects[cluster]
+            (bone,) = [b for b in linked(cluster, "Model") if b in joints]
+            link = _read_matrix(record.child("TransformLink").properties[0])
+            bind[joints.index(bone)] = link
+            indexes, weights = record.child("Indexes"), record.child("Weights")
+            influences.append(
+                (
+                    joints.index(bone),
+                    np.asarray(indexes.properties[0] if indexes else [], dtype=np.int64),
+                    np.asarray(weights.properties[0] if weights else [], dtype=np.float64),
+                    link @ _read_matrix(record.child("Transform").properties[0]),
+                )
+            )
+        found = linked(model, "Material")
+        if found and found[0] not in materials:
+            materials[found[0]] = len(carried)
+            carried.append(_read_material(objects[found[0]], linked, objects, folder, images))
+        material = materials[found[0]] if found else None
+        meshes.append(_skinned_geometry(name, objects[geometry], influences, material))
+    in_file = RigMeshes(
+        tuple(_object_label(objects[j]) for j in joints), bind, tuple(meshes), tuple(carried), tuple(images)
+    )
+    return in_file.reframed(_world_from_file(settings), metres_per_unit)
+
+
+def _rest_worlds(objects: dict[int, _Record], links: list[_Link], joints: list[int]) -> FloatArray:
+    """Each joint's world rest transform (J, 4, 4) in the file's frame, from its Lcl Translation
+    and rest rotation (as ``loads`` reads them) down the LimbNode hierarchy."""
+    parent_of = _model_parents(objects, links, joints)
+    local = np.tile(np.eye(4), (len(joints), 1, 1))
+    for k, joint in enumerate(joints):
+        props = objects[joint].props70()
+        lcl_rest = np.asarray(props.get("Lcl Rotation", [0.0] * 3), float)
+        local[k, :3, :3] = Rotation.from_quat(_local_rotations(props, lcl_rest)).as_matrix()
+        local[k, :3, 3] = np.asarray(props.get("Lcl Translation", [0.0] * 3), float)
+
+    def world(k: int) -> FloatArray:
+        parent = parent_of.get(joints[k])
+        return local[k] if parent not in joints else world(joints.index(parent)) @ local[k]
+
+    return np.array([world(k) for k in range(len(joints))])
+
+
+def _read_material(
+    record: _Record,
+    linked: Callable[..., list[int]],
+    objects: dict[int, _Record],
+    folder: Path,
+    images: list[Image],
+) -> Material:
+    """A material's diffuse colour (times its factor) and (appended to ``images``) its diffuse
+    texture's image."""
+    props = record.props70()
+    factor = float(props.get("DiffuseFactor", [1.0])[0])  # FBX's diffuse is colour x factor
+    red, green, blue = (factor * float(c) for c in props.get("DiffuseColor", [1.0, 1.0, 1.0])[:3])
+    alpha = 1.0 - float(props.get("TransparencyFactor", [0.0])[0])
+    textures = linked(int(record.properties[0]), "Texture", prop="DiffuseColor")
+    image = None
+    if textures:
+        images.append(
+            _read_image([objects[v] for v in linked(textures[0], "Video")] + [objects[textures[0]]], folder)
+        )
+        image = len(images) - 1
+    return Material(_object_label(record), (red, green, blue, alpha), image)
+
+
+def _read_image(sources: list[_Record], folder: Path) -> Image:
+    """A texture's image: the ``Content`` embedded in its Video (or itself), else the file its
+    ``RelativeFilename`` (or ``FileName``) names beside the rig."""
+    names = [
+        str(r.child(key).properties[0]).replace("\\", "/")
+        for r in sources
+        for key in ("RelativeFilename", "FileName", "Filename")
+        if r.child(key) and r.child(key).properties[0]
+    ]
+    if not names:
+        raise FormatError("a texture names no image file")
+    suffix = _IMAGE_SUFFIXES.get(Path(names[0]).suffix.lower())
+    if suffix is None:
+        raise FormatError(f"texture {names[0]!r}: only PNG and JPEG images are carried")
+    content = next((r.child("Content").properties[0] for r in sources if r.child("Content")), b"")
+    if not content:
+        try:
+            content = (folder / names[0]).read_bytes()
+        except OSError as exc:
+            raise FormatError(f"cannot read the texture {names[0]!r}: {exc.strerror}") from exc
+    return Image(Path(names[0]).stem, bytes(content), suffix)
+
+
+def _per_corner(element: _Record | None, values: str, width: int, corners: np.ndarray) -> FloatArray | None:
+    """A layer element's values (normals, UVs) at every polygon corner (C, width)."""
+    if element is None or element.child(values) is None:
+        return None
+    mapping = str(element.child("MappingInformationType").properties[0])
+    reference = str(element.child("ReferenceInformationType").properties[0])
+    data = np.asarray(element.child(values).properties[0], dtype=np.float64).reshape(-1, width)
+    if reference in ("IndexToDirect", "Index"):
+        data = data[np.asarray(element.child(values + "Index").properties[0], dtype=np.int64)]
+    if mapping in ("ByVertice", "ByVertex", "ByControlPoint"):
+        return data[corners]
+    if mapping == "ByPolygonVertex":
+        return data
+    raise FormatError(f"{element.name} mapped {mapping} is not read")
+
+
+def _skinned_geometry(
+    name: str,
+    geometry: _Record,
+    influences: list[tuple[int, np.ndarray, np.ndarray, FloatArray]],
+    material: int | None,
+) -> SkinnedMesh:
+    """One Geometry as a triangle mesh at its bind place (``meshes.from_polygons``), with its
+    clusters' joints and weights."""
+    binds = [placed for *_, placed in influences]
+    if not binds:
+        raise FormatError(f"mesh {name!r}: its Skin has no clusters")
+    if not all(np.allclose(placed, binds[0], atol=1e-6) for placed in binds):
+        raise FormatError(f"mesh {name!r}: its clusters bind it at different places")
+    elements = {e.name: e for e in geometry.children if e.name.startswith("LayerElement")}
+    material_element = elements.get("LayerElementMaterial")
+    if material_element is not None and material_element.child("Materials") is not None:
+        if len(set(np.asarray(material_element.child("Materials").properties[0]).tolist())) > 1:
+            raise FormatError(f"mesh {name!r} has several materials, which are not carried")
+    control = np.asarray(geometry.child("Vertices").properties[0], dtype=np.float64).reshape(-1, 3)
+    polygon_vertices = np.asarray(geometry.child("PolygonVertexIndex").properties[0], dtype=np.int64)
+    corners = np.where(polygon_vertices < 0, ~polygon_vertices, polygon_vertices)
+    counts = np.diff(np.concatenate([[-1], np.flatnonzero(polygon_vertices < 0)]))
+    n_influences = max(1, max(np.bincount(np.concatenate([v for _, v, _, _ in influences]), minlength=1)))
+    joints = np.zeros((len(control), n_influences), dtype=np.int64)
+    weights = np.zeros((len(control), n_influences))
+    filled = np.zeros(len(control), dtype=np.int64)
+    for joint, vertices, vertex_weights, _ in influences:
+        joints[vertices, filled[vertices]] = joint
+        weights[vertices, filled[vertices]] = vertex_weights
+        filled[vertices] += 1
+    return from_polygons(
+        name,
+        control,
+        counts,
+        corners,
+        joints,
+        weights,
+        binds[0],
+        normals=_per_corner(elements.get("LayerElementNormal"), "Normals", 3, corners),
+        uvs=_per_corner(elements.get("LayerElementUV"), "UV", 2, corners),
+        material=material,
+    )
