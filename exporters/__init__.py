@@ -127,6 +127,12 @@ def keeps_rig(path: Path | str, rig: Path | str) -> bool:
     return Path(rig).suffix.lower() in RIG_FORMATS.get(Path(path).suffix[1:].lower(), ())
 
 
+def rig_option(path: Path | str, rig: Path | str) -> dict[str, object]:
+    """``save``'s options for writing ``path`` onto the rig file ``rig``: the rig itself where
+    the format can carry its character (``keeps_rig``: the user's character moving), else none."""
+    return {"rig": rig} if keeps_rig(path, rig) else {}
+
+
 def holds_mesh(path: Path | str) -> bool:
     """Whether the format of ``path``'s extension can carry a body: its encoder takes
     ``proxies`` (joint name -> mesh in that joint's frame, ``Character.proxies()``)."""

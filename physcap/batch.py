@@ -536,7 +536,8 @@ def _retarget(clip, take: Take, rig: RigTarget, folder: Path) -> None:
 
     moved = retarget_clip(clip, take.name, _binding(rig), take.source_map)
     for fmt in take.formats:
-        exporters.save(moved, folder / rig.name / f"{take.name}{FORMAT_SUFFIXES[fmt]}")
+        path = folder / rig.name / f"{take.name}{FORMAT_SUFFIXES[fmt]}"
+        exporters.save(moved, path, **exporters.rig_option(path, rig.path))
 
 
 # ---------------------------------------------------------------------------------------------

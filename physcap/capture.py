@@ -806,7 +806,7 @@ def capture(
         body = {"proxies": character.proxies()} if options.body and retarget is None else {}
         for path in options.exports:
             if retarget is not None:  # the rig's own character, where the export's format can hold it
-                extra = {"rig": options.rig} if exporters.keeps_rig(path, options.rig) else {}
+                extra = exporters.rig_option(path, options.rig)
             else:
                 extra = body if exporters.holds_mesh(path) else {}
             if path.suffix.lower() == ".fbx":

@@ -149,7 +149,7 @@ def retarget_file(source: Path, options: Options) -> Result:
         result = retarget_clip(clip, Path(source).stem, target, options.source_map)
         output = Path(options.out_dir) / (Path(source).stem + SUFFIXES[options.format])
         # Where the format can carry the rig's character, it does: the user's character moving.
-        extra: dict[str, object] = {"rig": options.rig} if exporters.keeps_rig(output, options.rig) else {}
+        extra = exporters.rig_option(output, options.rig)
         if options.format == "fbx":
             extra["target"] = options.fbx_target
         exporters.save(result, output, **extra)

@@ -302,3 +302,17 @@ def test_a_rig_whose_texture_is_missing_fails_that_clip_and_writes_nothing(
     )
     assert result.output is None and "cannot read 'skin.png', which it refers to" in result.error
     assert list((tmp_path / "out").iterdir()) == []
+
+
+def test_a_batch_onto_a_gltf_rig_writes_the_users_character(gltf_rig: Path, tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    result = CliRunner().invoke(
+        app, ["batch", str(RUN), "--rig", str(gltf_rig), "--format", "glb", "--out", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    moved = PygltflibFile(out / "16_35" / gltf_rig.stem / "16_35.glb")
+    rig = PygltflibFile(gltf_rig)
+    assert len(moved.document.meshes) == len(rig.document.meshes) == 1
+    assert moved.document.images[0].mimeType == "image/png"
+    (report,) = khronos_validation([out / "16_35" / gltf_rig.stem / "16_35.glb"])
+    assert report["issues"]["numErrors"] == 0 and report["info"]["drawCallCount"] == 1
