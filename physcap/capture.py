@@ -43,13 +43,14 @@ from .calibration import Calibration, calibrate
 from .camera import Intrinsics, invert_transform, world_from_transform
 from .character import Character
 from .contacts import ContactDetector
-from .detect import ConsistentSides, Detector, MediaPipePose, SameSubject, has_person
+from .detect import ConsistentSides, Detector, MediaPipePose, SameBody, SameSubject, has_person
 from .errors import ConfigError, FormatError
 from .files import write_atomic
 from .geometry import matrix_to_quat
 from .kinematic_fit import KinematicFitter
 from .lookahead import Lookahead, Reference
 from .metrics import foot_skating, jitter, non_penetration
+from .people import SubjectChoice, SubjectFollower, TrackedPeople, several_in_view, summaries
 from .physics import PhysicsOptimiser, PhysicsReport
 from .preview import PreviewWriter, SkeletonPainter, plot_contacts_and_forces
 from .records import CONTACT_NAMES, N_Q, Clip, ContactState, Frame, Keypoints, KinematicPose, PhysicsPose
@@ -105,6 +106,9 @@ class CaptureOptions:
     # its proxies skinned to the skeleton; never with ``rig`` (the physics body is not the rig's).
     body: bool = True
     fbx_target: str = "unity"  # axes and units of .fbx exports (``exporters.fbx.TARGETS``)
+    # Who to capture among several people (``physcap.people.SubjectChoice.parse``): auto,
+    # largest, center, an id (as ``physcap people`` lists them) or X,Y pixels.
+    subject: str = "auto"
 
 
 class StopRequest:
@@ -361,6 +365,7 @@ def check_options(options: CaptureOptions) -> None:
             raise ConfigError(
                 f"--stream-format must be one of {', '.join(FORMATS)}, got {options.stream_format!r}"
             )
+    SubjectChoice.parse(options.subject)
     if options.max_frames is not None and options.max_frames < 1:
         raise ConfigError(f"--frames must be at least 1, got {options.max_frames}")
     seconds = options.max_seconds
@@ -518,6 +523,11 @@ def _arrivals(frames: Iterator[Frame]) -> Iterator[tuple[Frame, float]]:
         yield frame, time.perf_counter()
 
 
+def _several_in_view(spec: str) -> bool:
+    with open_source(spec) as frames:
+        return several_in_view(frames)
+
+
 class _Inputs:
     """The run's input: keypoints per frame (and the frame image when there is one)."""
 
@@ -535,26 +545,67 @@ class _Inputs:
         self._closed = False
         self._frames: Iterator[Frame] | None = None
         self.subject = SameSubject()
+        self.body = SameBody()
         self.sides = ConsistentSides()
+        choice = SubjectChoice.parse(options.subject)
+        self.choice_rule = choice.rule
+        self.follower: SubjectFollower | None = None
+        self.tracked: TrackedPeople | None = None
+        self.people: dict[str, object] = {
+            "choice": options.subject,
+            "description": choice.describe(),
+            "detector": "one person (MediaPipe's pose solution)",
+            "subject_id": None,
+            "people_seen": None,
+        }
         if isinstance(spec, str) and spec.endswith(KEYPOINT_SUFFIX):
+            if choice.rule != "auto":
+                raise ConfigError(
+                    f"--subject {options.subject}: a keypoint file holds one person's keypoints; "
+                    "the subject is chosen among the people of a video or images"
+                )
             recording = keypoint_file.load(Path(spec))
             self.fps, self.size, self.frame_count = recording.fps, recording.image_size, recording.n_frames
             self.recorded_intrinsics = recording.intrinsics
             self.description = {"kind": "keypoint file", "path": spec, "keypoint_set": recording.convention}
+            self.people["detector"] = "recorded keypoints"
             self._items: Iterator[_Item] = _recorded(recording)
             return
+        if detector is not None and choice.rule != "auto":
+            raise ConfigError(
+                f"--subject {options.subject}: the subject is chosen by physcap's own detector of "
+                "several people, and capture() was given a detector of its own"
+            )
+        webcam = isinstance(spec, str) and spec.startswith("webcam:")
+        # The default finds out first whether anyone else is in view: with one person, the
+        # single-person detector runs as it always did (the same poses, at its cost).
+        several = choice.rule != "auto" or (
+            detector is None and isinstance(spec, str) and not webcam and _several_in_view(spec)
+        )
         self.source = open_source(spec) if isinstance(spec, str) else spec
         self.fps, self.size, self.frame_count = self.source.fps, self.source.size, self.source.frame_count
         self.recorded_intrinsics = None
-        webcam = isinstance(spec, str) and spec.startswith("webcam:")
         if isinstance(spec, str):
             self.description = {"kind": "webcam" if webcam else "video or images", "path": spec}
         else:
             self.description = {"kind": "frame source", "path": type(spec).__name__}
         if detector is not None:
             detector.reset()
-        self.detector = MediaPipePose() if detector is None else detector
-        self.detect = Timed("detect", self.detector.process)
+            self.people["detector"] = f"given ({type(detector).__name__})"
+        if several:
+            try:
+                self.follower = SubjectFollower(choice, self.size)
+            except ConfigError:
+                if self._own_source:
+                    self.source.close()
+                raise
+            self.tracked = TrackedPeople()
+            self.detector = self.tracked
+            self.detect = Timed("detect", self.tracked.process)
+            self.people["detector"] = "several people (MediaPipe's pose landmarker, tracked)"
+        else:
+            self.detector = MediaPipePose() if detector is None else detector
+            self.detect = Timed("detect", self.detector.process)
         # A file is decoded a frame or two ahead of the CNN, in a thread of its own: decoding
         # costs 3-19 ms a frame on the shared videos, which would otherwise add to the CNN's time
         # in one thread. Live, frames are read only when the CNN is ready, as from a camera:
@@ -568,16 +619,35 @@ class _Inputs:
         timed = (
             _paced(self._frames, self.fps, track) if options.live and not webcam else _arrivals(self._frames)
         )
-        self._items = in_background(
-            ((frame, self.detect(frame), arrival, time.perf_counter()) for frame, arrival in timed),
-            name="physcap-cnn",
-        )
+        detected = ((frame, self.detect(frame), arrival, time.perf_counter()) for frame, arrival in timed)
+        if self.follower is not None:
+            # In the CNN's thread, with the tracker: the choice sees exactly the window's frames.
+            tracked = self.tracked
+            detected = self.follower.follow(detected, lambda: tracked.tracker)
+        self._items = in_background(detected, name="physcap-cnn")
 
     def __iter__(self) -> Iterator[_Item]:
         return (
-            (frame, self.sides.correct(self.subject.select(keypoints)), arrival, detected)
+            (frame, self.sides.correct(self.body.check(self.subject.select(keypoints))), arrival, detected)
             for frame, keypoints, arrival, detected in self._items
         )
+
+    def check_subject_seen(self) -> None:
+        """Refuse an id (``--subject ID``) that nobody had in the frames read."""
+        follower = self.follower
+        if follower is None or self.choice_rule != "id" or follower.subject in follower.ids_seen:
+            return
+        seen = ", ".join(str(each) for each in sorted(follower.ids_seen)) or "nobody"
+        raise ConfigError(
+            f"--subject {follower.subject}: no person had that id in the frames read "
+            f"(ids seen: {seen}; `physcap people` lists them)"
+        )
+
+    def finish_people(self) -> None:
+        """The subject and the people seen, for the report (after the take)."""
+        if self.follower is not None and self.tracked is not None:
+            self.people["subject_id"] = self.follower.subject
+            self.people["people_seen"] = len(summaries(self.tracked.tracker))
 
     def close(self) -> None:
         """Stop the threads and release the source and the CNN (again: nothing more)."""
@@ -633,13 +703,17 @@ def capture(
             if live
             else max(MIN_CALIBRATION_FRAMES, round(options.calibration_seconds * inputs.fps))
         )
-        warmup = _first_frames(
-            items,
-            count,
-            options.calibration_seconds if live else 0.0,
-            None if live else options.max_frames,
-            stop,
-        )
+        try:
+            warmup = _first_frames(
+                items,
+                count,
+                options.calibration_seconds if live else 0.0,
+                None if live else options.max_frames,
+                stop,
+            )
+        except FormatError:
+            inputs.check_subject_seen()
+            raise
         setup_started = time.perf_counter()
         vertical, intrinsics, camera_source, camera_guessed = _scene(
             warmup, intrinsics, camera_guessed, camera_source, floor
@@ -783,6 +857,7 @@ def capture(
             for s in (getattr(inputs, "detect", None), fitter, contacts, physics, retarget_stage)
             if s is not None
         ]
+        inputs.finish_people()
         report = _json_ready(
             _report(
                 inputs,
@@ -1038,6 +1113,7 @@ def _report(
             "frames_without_person": track.no_person,
             "frames_of_another_person": inputs.subject.refused,
             "frames_with_sides_swapped_back": inputs.sides.corrected,
+            "frames_of_mixed_bodies": inputs.body.refused,
             "frames_dropped_late": track.dropped,
             "frames_dropped_late_while_calibrating": track.dropped_while_calibrating,
         },
@@ -1047,6 +1123,7 @@ def _report(
             "frames": n,
             "last_t_s": track.times[-1] if track.times else None,
         },
+        "people": inputs.people,
         "subject": {
             "height_m": character.dims.height,
             "mass_kg": character.mass,

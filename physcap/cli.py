@@ -190,6 +190,39 @@ def keypoints(
 
 
 @app.command()
+def people(
+    source: Annotated[str, typer.Argument(help="Video file or folder of images.")],
+    seconds: Annotated[float, typer.Option(help="How much of the start to look at, seconds.")] = 5.0,
+    sheet: Annotated[
+        Path | None, typer.Option(help="Write a contact sheet (.png): where each person was first seen.")
+    ] = None,
+) -> None:
+    """List the people seen in the first seconds: their ids (for capture --subject), where and
+    when each was first seen and for how long."""
+    from .people import check_sheet, contact_sheet, list_people
+
+    try:
+        if sheet is not None:
+            check_sheet(sheet)
+        seen, image = list_people(source, seconds, sheet is not None)
+        if sheet is not None:
+            contact_sheet(sheet, image, seen)
+    except PhyscapError as error:
+        raise fail(error) from error
+    if not seen:
+        typer.echo(f"nobody seen in the first {seconds:g} s")
+    for person in seen:
+        x0, y0, x1, y1 = person.first_box
+        typer.echo(
+            f"person {person.id}: first seen at {person.first_t:.2f} s around "
+            f"{(x0 + x1) / 2:.0f},{(y0 + y1) / 2:.0f} (box {x0:.0f},{y0:.0f} to {x1:.0f},{y1:.0f}), "
+            f"visible {person.visible_s:.2f} s ({person.frames} frames)"
+        )
+    if sheet is not None:
+        typer.echo(f"wrote {sheet}")
+
+
+@app.command()
 def retarget(
     sources: Annotated[list[Path], typer.Argument(help="Clips to retarget: BVH, USD, glTF or our JSON.")],
     rig: Annotated[
@@ -353,6 +386,14 @@ def capture(
     fbx_target: Annotated[
         str, typer.Option(help="FBX exports: unity (Y up, metres) or unreal (Z up, centimetres).")
     ] = "unity",
+    subject: Annotated[
+        str,
+        typer.Option(
+            help="Who to capture among several people: an id (as `physcap people` lists them), X,Y "
+            "(pixels: the person there in the first second), largest, center, or auto (the person "
+            "seen longest and largest over the first second)."
+        ),
+    ] = "auto",
     body: Annotated[
         bool,
         typer.Option(
@@ -402,6 +443,7 @@ def capture(
             max_seconds=duration,
             body=body,
             fbx_target=fbx_target,
+            subject=subject,
             settings=load_settings(config, assignments or ()),
         )
         columns = [
@@ -454,6 +496,13 @@ def _print_capture_summary(r: dict, written: list[Path]) -> None:
         f"captured {r['input']['frames']} frames at {r['fps']:.1f} fps "
         f"({r['input']['frames_without_person']} without a person); {r['floor']['description']}"
     )
+    people = r["people"]
+    if people["subject_id"] is not None:
+        typer.echo(
+            f"subject: person {people['subject_id']}, {people['description']} "
+            f"({people['people_seen']} people seen; {r['input']['frames_of_mixed_bodies']} frames "
+            "refused as mixing bodies)"
+        )
     subject = r["subject"]
     scale = f"subject {subject['height_m']:.2f} m ({subject['height_source']})"
     if r["camera"]["guessed"]:

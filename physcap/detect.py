@@ -25,7 +25,8 @@ from typing import Protocol
 import cv2
 import numpy as np
 
-from .conventions import MEDIAPIPE_33, mirror_indices
+from .arrays import FloatArray
+from .conventions import MEDIAPIPE_33, mirror_indices, other_side
 from .errors import ConfigError
 from .records import Frame, Keypoints
 
@@ -54,7 +55,7 @@ def no_person(t: float, convention: str, n_keypoints: int, image_size: tuple[int
     return Keypoints(t, convention, zeros[:, :2], zeros, zeros[:, 0], image_size, True)
 
 
-def _downscale(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+def downscale(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """``image`` resized down to ``size`` (width, height): halved by 2x2 averaging while that
     stays at least as large, then interpolated. INTER_AREA straight to the size costs 4-8 ms
     a frame on the shared videos, this 0.6-1.2 ms (its keypoints differ by a median 0.5-0.9 px)."""
@@ -99,7 +100,7 @@ class MediaPipePose:
         height, width = frame.image.shape[:2]
         image = frame.image
         if self.max_width is not None and width > self.max_width:
-            image = _downscale(image, (self.max_width, max(1, round(height * self.max_width / width))))
+            image = downscale(image, (self.max_width, max(1, round(height * self.max_width / width))))
         result = self._pose.process(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
         n = len(MEDIAPIPE_33.names)
         if result.pose_landmarks is None or result.pose_world_landmarks is None:
@@ -129,6 +130,98 @@ class MediaPipePose:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def body_centre_and_length(keypoints: Keypoints) -> tuple[FloatArray, float]:
+    """Where a person is in the image, the trunk's centre (2,) pixels, and how large: the
+    trunk, thigh and shin lengths added (about 0.8 of a standing body's height), pixels (at
+    least 1). Unlike a box around every keypoint, neither moves with the arms (a jumping
+    jack's box changed by 50 % on sports2d) nor with a leg raised."""
+    xy = keypoints.image_xy
+    names = MEDIAPIPE_33.names
+
+    def mid(a: str, b: str) -> FloatArray:
+        return 0.5 * (xy[names.index(a)] + xy[names.index(b)])
+
+    shoulders, hips = mid("left_shoulder", "right_shoulder"), mid("left_hip", "right_hip")
+    knees, ankles = mid("left_knee", "right_knee"), mid("left_ankle", "right_ankle")
+    length = sum(float(np.linalg.norm(a - b)) for a, b in ((shoulders, hips), (hips, knees), (knees, ankles)))
+    return 0.5 * (shoulders + hips), max(length, 1.0)
+
+
+LIMBS = tuple(
+    (f"{side}_{a}", f"{side}_{b}")
+    for side in ("left", "right")
+    for a, b in (("shoulder", "elbow"), ("elbow", "wrist"), ("hip", "knee"), ("knee", "ankle"))
+)
+
+_OTHER_SIDE = np.array([LIMBS.index((other_side(a), other_side(b))) for a, b in LIMBS])
+
+
+class SameBody:
+    """Refuses a detection whose limbs do not belong to one body: the CNN, given two people
+    close together, can put some limbs on the other person.
+
+    Measured per frame in the image, against ``body_centre_and_length``'s body length L (the
+    trunk, thigh and shin): a confident limb bone (upper arm, forearm, thigh, shin) longer
+    than ``max_bone`` L, which no body has (the longest seen on the shared videos, one person
+    each: 0.45 L, a shin on sports2d); or a confident limb end (elbow, wrist, knee, ankle)
+    that moved, relative to the trunk, further from the last accepted frame (from its own
+    place and from its other side's) than ``slack`` L plus ``max_limb_speed`` L a second
+    (the fastest seen with one subject: 3-15 L/s on the lab take's four views, 21 on sports2d;
+    26 on cam02, where MediaPipe's limbs jumped about between frames 60 and 83, within the
+    slack at 60 fps; a swap of sides counts as none). Both are counted in ``refused``; a
+    refused frame is flagged as no person.
+    Only the jumps of a few frames are caught by the second rule: its reach grows with the
+    time since the last accepted frame, and the first after a gap of ``max_gap`` seconds
+    starts afresh.
+    """
+
+    def __init__(
+        self,
+        max_bone: float = 0.6,
+        max_limb_speed: float = 15.0,
+        slack: float = 0.2,
+        max_gap: float = 0.2,
+        min_confidence: float = 0.5,
+    ) -> None:
+        if not (max_bone > 0.0 and max_limb_speed > 0.0 and slack >= 0.0 and max_gap > 0.0):
+            raise ConfigError(
+                "body consistency: max_bone, max_limb_speed and max_gap must be positive, slack non-negative"
+            )
+        self.max_bone, self.max_limb_speed, self.slack = max_bone, max_limb_speed, slack
+        self.max_gap, self.min_confidence = max_gap, min_confidence
+        self.refused = 0
+        self._last: tuple[float, np.ndarray] | None = None  # time, limb ends relative to the trunk (px)
+
+    def check(self, keypoints: Keypoints) -> Keypoints:
+        """``keypoints``, or the flagged no-person record when their limbs are not one body's."""
+        if not has_person(keypoints) or keypoints.convention != MEDIAPIPE_33.name:
+            return keypoints
+        names = MEDIAPIPE_33.names
+        starts = np.array([names.index(a) for a, _ in LIMBS])
+        ends = np.array([names.index(b) for _, b in LIMBS])
+        xy, sure = keypoints.image_xy, keypoints.confidence >= self.min_confidence
+        centre, length = body_centre_and_length(keypoints)
+        bones = np.linalg.norm(xy[ends] - xy[starts], axis=1)
+        mixed = bool(np.any((bones > self.max_bone * length) & sure[starts] & sure[ends]))
+        relative = xy[ends] - centre
+        if not mixed and self._last is not None and keypoints.t - self._last[0] <= self.max_gap:
+            t, last = self._last
+            reach = (self.slack + self.max_limb_speed * (keypoints.t - t)) * length
+            # Each end against its own last place and its other side's: a left/right swap moves
+            # every limb at once, and is undone later (``ConsistentSides``), not refused.
+            jump = np.minimum(
+                np.linalg.norm(relative - last, axis=1), np.linalg.norm(relative - last[_OTHER_SIDE], axis=1)
+            )
+            mixed = bool(np.any((jump > reach) & sure[ends]))
+        if mixed:
+            self.refused += 1
+            return no_person(
+                keypoints.t, keypoints.convention, len(keypoints.confidence), keypoints.image_size
+            )
+        self._last = (keypoints.t, relative)
+        return keypoints
 
 
 class SameSubject:
