@@ -557,6 +557,7 @@ class _Inputs:
             "detector": "one person (MediaPipe's pose solution)",
             "subject_id": None,
             "people_seen": None,
+            "look_s": None,
         }
         if isinstance(spec, str) and spec.endswith(KEYPOINT_SUFFIX):
             if choice.rule != "auto":
@@ -579,9 +580,11 @@ class _Inputs:
         webcam = isinstance(spec, str) and spec.startswith("webcam:")
         # The default finds out first whether anyone else is in view: with one person, the
         # single-person detector runs as it always did (the same poses, at its cost).
-        several = choice.rule != "auto" or (
-            detector is None and isinstance(spec, str) and not webcam and _several_in_view(spec)
-        )
+        several = choice.rule != "auto"
+        if not several and detector is None and isinstance(spec, str) and not webcam:
+            looked = time.perf_counter()
+            several = _several_in_view(spec)
+            self.people["look_s"] = time.perf_counter() - looked
         self.source = open_source(spec) if isinstance(spec, str) else spec
         self.fps, self.size, self.frame_count = self.source.fps, self.source.size, self.source.frame_count
         self.recorded_intrinsics = None

@@ -237,6 +237,19 @@ CASES = [
     ),
     Case("height 7 m", capture_of(SAMPLE, "--height", "7"), "height must be between 0.5 and 2.5 m, got 7"),
     Case("mass -5 kg", capture_of(SAMPLE, "--mass", "-5"), "mass must be between 10 and 300 kg, got -5"),
+    # bad subjects (several people in view)
+    Case(
+        "subject not a choice", capture_of(SAMPLE, "--subject", "tallest"), "--subject must be a person's id"
+    ),
+    Case("subject on keypoints", capture_of(SAMPLE, "--subject", "largest"), "a keypoint file holds one"),
+    Case("subject off the image", capture_of(BALANCE, "--subject", "5000,10"), "lies outside the 1080x1920"),
+    Case("subject id nobody has", capture_of(file("blank.mp4"), "--subject", "7"), "no person had that id"),
+    Case(
+        "people sheet not png",
+        lambda inputs, out: ["people", str(BALANCE), "--sheet", str(out / "p.jpg")],
+        "expected a .png file",
+        outputs=False,
+    ),
     # bad settings
     Case(
         "unknown setting",

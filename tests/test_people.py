@@ -227,9 +227,9 @@ def sports2d_people() -> list:
 
 
 # Read off the 1768x994 frames by eye: the man stands on the box (x 20-60 % of the width, his
-# arms spread, above 50 % of the height) until he jumps off it at frame 159; the woman walks in on the grass from
-# the right at frame 57, below 40 % of the height, until the tree by the left edge hides most
-# of her (frame 180), and out of the picture by frame 200.
+# arms spread, above 50 % of the height) until he jumps off it at frame 159; the woman walks in
+# on the grass from the right at frame 57, below 40 % of the height, until the tree by the left
+# edge hides most of her (frame 180), and out of the picture by frame 200.
 MAN_FRAMES, MAN_REGION = range(20, 159), ((0.2, 0.0), (0.6, 0.5))
 WOMAN_FRAMES, WOMAN_REGION = range(60, 180), ((0.0, 0.40), (0.85, 1.0))
 
@@ -338,6 +338,8 @@ def test_bad_subjects_are_refused_in_one_line(composite: Path, tmp_path: Path) -
     report = tmp_path / "report.json"
     with pytest.raises(ConfigError, match="lies outside the 1080x960 image"):
         capture(str(composite), CaptureOptions(report=report, subject="2000,10"))
+    with pytest.raises(ConfigError, match="--subject 540,20: nobody's box holds that point"):
+        capture(str(composite), CaptureOptions(report=report, subject="540,20", max_frames=20))
     with pytest.raises(ConfigError, match=r"--subject 9: no person had that id .*ids seen: 1, 2"):
         capture(str(composite), CaptureOptions(report=report, subject="9", max_frames=20))
     assert list(tmp_path.iterdir()) == []
