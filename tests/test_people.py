@@ -10,6 +10,7 @@ below were read off the frames by eye, not from a run of the code."""
 from __future__ import annotations
 
 import copy
+import itertools
 import subprocess
 import sys
 from pathlib import Path
@@ -18,7 +19,7 @@ import cv2
 import numpy as np
 import pytest
 from shared_paths import DATA
-from test_capture import load_report
+from test_capture import FramesInMemory, load_report
 
 from physcap.capture import CaptureOptions, capture
 from physcap.conventions import MEDIAPIPE_33
@@ -200,25 +201,42 @@ def test_who_leaves_and_comes_back_keeps_the_id_and_a_stranger_gets_a_new_one(tm
     assert len(ids["right"]) == 1 and ids["right"] != ids["left before"]
 
 
-def test_capture_follows_the_chosen_person_and_reports_it(composite: Path, tmp_path: Path) -> None:
-    for side, point in (("left", "270,480"), ("right", "810,480")):
-        report = tmp_path / f"{side}.json"
-        result = capture(
-            str(composite), CaptureOptions(report=report, subject=point, max_frames=COMPOSITE_FRAMES // 2)
-        )
-        people = load_report(report)["people"]
-        assert people["choice"] == point and people["people_seen"] == 2 and people["subject_id"] >= 1
-        assert result.report["input"]["frames_of_mixed_bodies"] == 0
-        assert result.report["input"]["frames_without_person"] == 0 and result.motion.valid.all()
-        # Stage I's pose on every frame lies over the chosen person: its joints project into
-        # that person's half of the image.
-        calibration = result.calibration
-        T = np.linalg.inv(calibration.T_world_camera)
-        for q in result.motion.q_kinematic:
-            world = calibration.character.point_positions(q)
-            pixels = calibration.intrinsics.project(world @ T[:3, :3].T + T[:3, 3])
-            inside = pixels[:, 0] < HALF[0] if side == "left" else pixels[:, 0] >= HALF[0]
-            assert inside.mean() >= 0.95
+def assert_posed_over(result, side: str) -> None:
+    """Every frame posed, on the person of ``side``: Stage I's joints project into their half."""
+    report = result.report
+    assert report["input"]["frames_of_mixed_bodies"] == 0
+    assert report["input"]["frames_without_person"] == 0 and result.motion.valid.all()
+    calibration = result.calibration
+    T = np.linalg.inv(calibration.T_world_camera)
+    for q in result.motion.q_kinematic:
+        world = calibration.character.point_positions(q)
+        pixels = calibration.intrinsics.project(world @ T[:3, :3].T + T[:3, 3])
+        inside = pixels[:, 0] < HALF[0] if side == "left" else pixels[:, 0] >= HALF[0]
+        assert inside.mean() >= 0.95
+
+
+def test_capture_follows_the_person_of_an_id_from_physcap_people(composite: Path, tmp_path: Path) -> None:
+    listed, _ = list_people(str(composite), 0.5)
+    left = next(p.id for p in listed if (p.first_box[0] + p.first_box[2]) / 2 < HALF[0])
+    report = tmp_path / "left.json"
+    result = capture(
+        str(composite), CaptureOptions(report=report, subject=str(left), max_frames=COMPOSITE_FRAMES // 2)
+    )
+    people = load_report(report)["people"]
+    assert people["choice"] == str(left) and people["subject_id"] == left and people["people_seen"] == 2
+    assert people["detector"].startswith("several people")
+    assert_posed_over(result, "left")
+
+
+def test_capture_of_frames_from_elsewhere_follows_the_person_at_a_point(
+    composite: Path, tmp_path: Path
+) -> None:
+    with open_source(str(composite)) as video:
+        source = FramesInMemory(list(itertools.islice(video, 40)), video.fps)
+    report = tmp_path / "right.json"
+    result = capture(source, CaptureOptions(report=report, subject="810,480"))
+    assert load_report(report)["people"]["people_seen"] == 2 and len(result.motion.times) == 40
+    assert_posed_over(result, "right")
 
 
 @pytest.fixture(scope="module")
