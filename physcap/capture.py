@@ -570,6 +570,7 @@ class _Inputs:
             self.recorded_intrinsics = recording.intrinsics
             self.description = {"kind": "keypoint file", "path": spec, "keypoint_set": recording.convention}
             self.people["detector"] = "recorded keypoints"
+            self.people["description"] = "the person of the recorded keypoints"
             self._items: Iterator[_Item] = _recorded(recording)
             return
         if detector is not None and choice.rule != "auto":
@@ -585,6 +586,12 @@ class _Inputs:
             looked = time.perf_counter()
             several = _several_in_view(spec)
             self.people["look_s"] = time.perf_counter() - looked
+            if not several:
+                self.people["description"] = "the only person in view over the first second"
+        elif not several:
+            self.people["description"] = (
+                "whoever the single-person detector finds (others not looked for: --subject chooses)"
+            )
         self.source = open_source(spec) if isinstance(spec, str) else spec
         self.fps, self.size, self.frame_count = self.source.fps, self.source.size, self.source.frame_count
         self.recorded_intrinsics = None

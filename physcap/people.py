@@ -230,7 +230,7 @@ class Track:
     """One person over time: when and where (box, pixels) first and last seen, how long
     visible, where their trunk is (pixels) and how fast it goes (pixels/s), their body length
     (``body_centre_and_length``, pixels) and their proportions and clothing colours over the
-    recent frames."""
+    recent frames (a bounded number: a long take's tracks do not grow)."""
 
     id: int
     first_t: float
@@ -242,7 +242,7 @@ class Track:
     length: float
     frames: int = 1
     visible_s: float = 0.0
-    lengths: list[float] = field(default_factory=list)
+    lengths: deque = field(default_factory=lambda: deque(maxlen=300))  # the recent frames'; bounded
     velocity: FloatArray = field(default_factory=lambda: np.zeros(2))
     recent_proportions: deque = field(default_factory=lambda: deque(maxlen=30))
     colours: FloatArray | None = None
@@ -330,7 +330,8 @@ class PeopleTracker:
             reidentify_colour_tolerance,
         )
         self.forget_after, self.duplicate = forget_after, duplicate
-        self.tracks: dict[int, Track] = {}  # every track kept (the forgotten too: ``summaries``)
+        # Every track, the forgotten too (``summaries``), but for those never seen long enough.
+        self.tracks: dict[int, Track] = {}
         self._next_id = 1
         self._last_t: float | None = None
 
@@ -339,6 +340,14 @@ class PeopleTracker:
         detections = distinct_people(image, people, self.duplicate)
         interval = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)
         self._last_t = t
+        # A track forgotten before it was ever listed (a tree taken for a person for a few
+        # frames) goes, so that a long take's ghosts do not pile up.
+        for gone in [
+            i
+            for i, track in self.tracks.items()
+            if t - track.t > self.forget_after and track.visible_s < MIN_VISIBLE_S
+        ]:
+            del self.tracks[gone]
         live = [track for track in self.tracks.values() if 0.0 < t - track.t <= self.forget_after]
         cost = np.array([[self._cost(track, d, t) for track in live] for d in detections]).reshape(
             len(detections), len(live)
