@@ -51,11 +51,12 @@ GREY = 128
 MARGIN = 40
 
 
-def write_composite(path: Path, frames: int, hidden=lambda index, side: False) -> Path:
-    """cam01 beside cam03 (the same instants), each downscaled to ``HALF``; ``hidden(index,
-    side)`` greys out a side ("left"/"right") of a frame."""
-    writer = None
+def write_composite(path: Path, frames: int, hidden=lambda index, side: False, plays: int = 1) -> Path:
+    """cam01 beside cam03 (the same instants), each downscaled to ``HALF``, ``plays`` times
+    over; ``hidden(index, side)`` greys out a side ("left"/"right") of a frame."""
+    images = []
     with open_source(str(LAB / "cam01.mp4")) as left, open_source(str(LAB / "cam03.mp4")) as right:
+        fps = left.fps
         for index, (a, b) in enumerate(zip(left, right, strict=False)):
             if index >= frames:
                 break
@@ -63,10 +64,10 @@ def write_composite(path: Path, frames: int, hidden=lambda index, side: False) -
             for half, side in zip(halves, ("left", "right"), strict=True):
                 if hidden(index, side):
                     half[:] = GREY
-            if writer is None:
-                size = (2 * HALF[0], HALF[1])
-                writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), left.fps, size)
-            writer.write(np.hstack(halves))
+            images.append(np.hstack(halves))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (2 * HALF[0], HALF[1]))
+    for image in images * plays:
+        writer.write(image)
     writer.release()
     return path
 
@@ -237,6 +238,19 @@ def test_capture_of_frames_from_elsewhere_follows_the_person_at_a_point(
     result = capture(source, CaptureOptions(report=report, subject="810,480"))
     assert load_report(report)["people"]["people_seen"] == 2 and len(result.motion.times) == 40
     assert_posed_over(result, "right")
+
+
+def test_a_live_capture_follows_the_person_at_a_point(tmp_path: Path) -> None:
+    # Played at its frame rate, as a camera delivers it: the first second's frames wait for the
+    # choice and the calibration, and are dropped as late, as a live take's calibration frames
+    # are; the rest are posed on the chosen person. 5 s: the composite played three times.
+    video = write_composite(tmp_path / "live.mp4", COMPOSITE_FRAMES, plays=3)
+    result = capture(str(video), CaptureOptions(report=tmp_path / "live.json", subject="270,480", live=True))
+    assert result.report["physics"]["reference"] == "as it comes (live)"
+    # (Each play starts the people back where they were 1.7 s before: a jump the tracker may
+    # take for a new person, so two or more are seen.)
+    assert result.report["input"]["frames"] >= 10 and result.report["people"]["people_seen"] >= 2
+    assert_posed_over(result, "left")
 
 
 @pytest.fixture(scope="module")
