@@ -19,6 +19,7 @@ all coordinates 0), so every later stage and the keypoint file treat it uniforml
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import replace
 from typing import Protocol
 
@@ -170,11 +171,14 @@ class SameBody:
     place and from its other side's) than ``slack`` L plus ``max_limb_speed`` L a second
     (the fastest seen with one subject: 3-15 L/s on the lab take's four views, 21 on sports2d;
     26 on cam02, where MediaPipe's limbs jumped about between frames 60 and 83, within the
-    slack at 60 fps; a swap of sides counts as none). Both are counted in ``refused``; a
-    refused frame is flagged as no person.
-    Only the jumps of a few frames are caught by the second rule: its reach grows with the
-    time since the last accepted frame, and the first after a gap of ``max_gap`` seconds
-    starts afresh.
+    slack at 60 fps; a swap of sides counts as none); or, once ``history_s`` / 2 seconds of
+    accepted frames are at hand, a confident bone longer than ``own_stretch`` times the
+    longest that bone (either side's) was in the last ``history_s`` seconds: not this person's
+    (with one subject the most seen against the last second's was 1.29 times, sports2d's man
+    leaping off the box; 1.03-1.09 on the lab views). All are counted in ``refused``; a
+    refused frame is flagged as no person. Only the jumps of a few frames are caught by the
+    second rule: its reach grows with the time since the last accepted frame, and the first
+    after a gap of ``max_gap`` seconds starts afresh.
     """
 
     def __init__(
@@ -184,15 +188,31 @@ class SameBody:
         slack: float = 0.2,
         max_gap: float = 0.2,
         min_confidence: float = 0.5,
+        own_stretch: float = 1.5,
+        history_s: float = 1.0,
     ) -> None:
-        if not (max_bone > 0.0 and max_limb_speed > 0.0 and slack >= 0.0 and max_gap > 0.0):
+        if (
+            not (
+                max_bone > 0.0
+                and max_limb_speed > 0.0
+                and slack >= 0.0
+                and max_gap > 0.0
+                and own_stretch > 1.0
+            )
+            or not history_s > 0.0
+        ):
             raise ConfigError(
-                "body consistency: max_bone, max_limb_speed and max_gap must be positive, slack non-negative"
+                "body consistency: max_bone, max_limb_speed, max_gap and history_s must be positive, "
+                "slack non-negative, own_stretch over 1"
             )
         self.max_bone, self.max_limb_speed, self.slack = max_bone, max_limb_speed, slack
         self.max_gap, self.min_confidence = max_gap, min_confidence
+        self.own_stretch, self.history_s = own_stretch, history_s
         self.refused = 0
         self._last: tuple[float, np.ndarray] | None = None  # time, limb ends relative to the trunk (px)
+        # Accepted frames' times and bone lengths over L per kind of bone (either side's; NaN
+        # where not sure), the last ``history_s`` seconds.
+        self._bones: deque[tuple[float, np.ndarray]] = deque()
 
     def check(self, keypoints: Keypoints) -> Keypoints:
         """``keypoints``, or the flagged no-person record when their limbs are not one body's."""
@@ -203,8 +223,15 @@ class SameBody:
         ends = np.array([names.index(b) for _, b in LIMBS])
         xy, sure = keypoints.image_xy, keypoints.confidence >= self.min_confidence
         centre, length = body_centre_and_length(keypoints)
-        bones = np.linalg.norm(xy[ends] - xy[starts], axis=1)
-        mixed = bool(np.any((bones > self.max_bone * length) & sure[starts] & sure[ends]))
+        bones = np.linalg.norm(xy[ends] - xy[starts], axis=1) / length
+        both_sure = sure[starts] & sure[ends]
+        mixed = bool(np.any((bones > self.max_bone) & both_sure))
+        while self._bones and keypoints.t - self._bones[0][0] > self.history_s:
+            self._bones.popleft()
+        if not mixed and self._bones and keypoints.t - self._bones[0][0] >= 0.5 * self.history_s:
+            longest = np.fmax.reduce(np.array([kinds for _, kinds in self._bones]), axis=0)
+            limit = self.own_stretch * np.tile(longest, 2)
+            mixed = bool(np.any((bones > limit) & both_sure & np.isfinite(limit)))
         relative = xy[ends] - centre
         if not mixed and self._last is not None and keypoints.t - self._last[0] <= self.max_gap:
             t, last = self._last
@@ -221,6 +248,8 @@ class SameBody:
                 keypoints.t, keypoints.convention, len(keypoints.confidence), keypoints.image_size
             )
         self._last = (keypoints.t, relative)
+        kinds = np.where(both_sure, bones, np.nan).reshape(2, -1)  # left's, right's
+        self._bones.append((keypoints.t, np.fmax(kinds[0], kinds[1])))
         return keypoints
 
 
