@@ -1124,6 +1124,7 @@ def _report(
             "frames_of_another_person": inputs.subject.refused,
             "frames_with_sides_swapped_back": inputs.sides.corrected,
             "frames_of_mixed_bodies": inputs.body.refused,
+            "frames_with_a_limb_point_dropped": inputs.body.dropped,
             "frames_dropped_late": track.dropped,
             "frames_dropped_late_while_calibrating": track.dropped_while_calibrating,
         },

@@ -175,10 +175,16 @@ class SameBody:
     accepted frames are at hand, a confident bone longer than ``own_stretch`` times the
     longest that bone (either side's) was in the last ``history_s`` seconds: not this person's
     (with one subject the most seen against the last second's was 1.29 times, sports2d's man
-    leaping off the box; 1.03-1.09 on the lab views). All are counted in ``refused``; a
-    refused frame is flagged as no person. Only the jumps of a few frames are caught by the
-    second rule: its reach grows with the time since the last accepted frame, and the first
-    after a gap of ``max_gap`` seconds starts afresh.
+    leaping off the box; 1.03-1.09 on the lab views). Each rule blames a limb's end point. Two
+    or more blamed points are another body's limbs: the frame is refused (counted in
+    ``refused``) and flagged as no person. One alone is the detector's glitch on this body (a
+    joint flung off for a frame): that point is dropped, its confidence set to 0, and the frame
+    kept (counted in ``dropped``); refusing the whole frame for it cost Stage III 0.5 px of
+    input-view e_2D and 1.9 mm of root-relative MPJPE (median over 28 views of
+    ``physcap eval simulated``, whose detections fling a joint off in 0.4 % of points). Only
+    the jumps of a few frames are caught by the second rule: its reach grows with the time
+    since the last accepted frame, and the first after a gap of ``max_gap`` seconds starts
+    afresh.
     """
 
     def __init__(
@@ -209,6 +215,7 @@ class SameBody:
         self.max_gap, self.min_confidence = max_gap, min_confidence
         self.own_stretch, self.history_s = own_stretch, history_s
         self.refused = 0
+        self.dropped = 0  # frames in which one limb point astray was dropped
         self._last: tuple[float, np.ndarray] | None = None  # time, limb ends relative to the trunk (px)
         # Accepted frames' times and bone lengths over L per kind of bone (either side's; NaN
         # where not sure), the last ``history_s`` seconds.
@@ -225,15 +232,16 @@ class SameBody:
         centre, length = body_centre_and_length(keypoints)
         bones = np.linalg.norm(xy[ends] - xy[starts], axis=1) / length
         both_sure = sure[starts] & sure[ends]
-        mixed = bool(np.any((bones > self.max_bone) & both_sure))
+        # Each rule blames a limb's end point (elbow, wrist, knee, ankle).
+        blamed = (bones > self.max_bone) & both_sure
         while self._bones and keypoints.t - self._bones[0][0] > self.history_s:
             self._bones.popleft()
-        if not mixed and self._bones and keypoints.t - self._bones[0][0] >= 0.5 * self.history_s:
+        if self._bones and keypoints.t - self._bones[0][0] >= 0.5 * self.history_s:
             longest = np.fmax.reduce(np.array([kinds for _, kinds in self._bones]), axis=0)
             limit = self.own_stretch * np.tile(longest, 2)
-            mixed = bool(np.any((bones > limit) & both_sure & np.isfinite(limit)))
+            blamed |= (bones > limit) & both_sure & np.isfinite(limit)
         relative = xy[ends] - centre
-        if not mixed and self._last is not None and keypoints.t - self._last[0] <= self.max_gap:
+        if self._last is not None and keypoints.t - self._last[0] <= self.max_gap:
             t, last = self._last
             reach = (self.slack + self.max_limb_speed * (keypoints.t - t)) * length
             # Each end against its own last place and its other side's: a left/right swap moves
@@ -241,12 +249,21 @@ class SameBody:
             jump = np.minimum(
                 np.linalg.norm(relative - last, axis=1), np.linalg.norm(relative - last[_OTHER_SIDE], axis=1)
             )
-            mixed = bool(np.any((jump > reach) & sure[ends]))
-        if mixed:
+            blamed |= (jump > reach) & sure[ends]
+        if np.count_nonzero(blamed) > 1:
             self.refused += 1
             return no_person(
                 keypoints.t, keypoints.convention, len(keypoints.confidence), keypoints.image_size
             )
+        if blamed.any():
+            # One point astray is the detector's glitch on this body, not another body's limb:
+            # that point is dropped (confidence 0), the rest kept.
+            self.dropped += 1
+            confidence = keypoints.confidence.copy()
+            confidence[ends[blamed]] = 0.0
+            keypoints = replace(keypoints, confidence=confidence)
+            both_sure &= ~np.isin(ends, ends[blamed]) & ~np.isin(starts, ends[blamed])
+            relative[blamed] = self._last[1][blamed] if self._last is not None else relative[blamed]
         self._last = (keypoints.t, relative)
         kinds = np.where(both_sure, bones, np.nan).reshape(2, -1)  # left's, right's
         self._bones.append((keypoints.t, np.fmax(kinds[0], kinds[1])))

@@ -313,23 +313,30 @@ def test_a_limb_on_another_body_is_refused(composite_people: list) -> None:
             assert guard.check(own) is own
     assert guard.refused == 1
     # A forearm twice as long as the person's own: no jump beyond a limb's reach, no bone
-    # longer than any body's, but not this person's.
+    # longer than any body's, but not this person's. The wrist alone is astray: it is dropped
+    # and the frame kept.
     wrist, elbow = (MEDIAPIPE_33.names.index(n) for n in ("right_wrist", "right_elbow"))
 
-    def refused_with_a_stretched_forearm(guard: SameBody) -> list[int]:
-        refused = []
+    def dropped_with_a_stretched_forearm(guard: SameBody) -> list[int]:
+        dropped = []
         for index, own in enumerate(left):
             given = own
             if index == 50:
                 xy = own.image_xy.copy()
                 xy[wrist] = xy[elbow] + 2.0 * (xy[wrist] - xy[elbow])
                 given = type(own)(own.t, own.convention, xy, own.positions, own.confidence, own.image_size)
-            if not has_person(guard.check(given)):
-                refused.append(index)
-        return refused
+            checked = guard.check(given)
+            assert has_person(checked)
+            if checked.confidence[wrist] == 0.0 < own.confidence[wrist]:
+                dropped.append(index)
+                others = np.arange(len(own.confidence)) != wrist
+                assert np.array_equal(checked.confidence[others], own.confidence[others])
+        assert guard.refused == 0
+        return dropped
 
-    assert refused_with_a_stretched_forearm(SameBody()) == [50]
-    assert refused_with_a_stretched_forearm(SameBody(own_stretch=1e9)) == []  # that rule alone saw it
+    guard = SameBody()
+    assert dropped_with_a_stretched_forearm(guard) == [50] and guard.dropped == 1
+    assert dropped_with_a_stretched_forearm(SameBody(own_stretch=1e9)) == []  # that rule alone saw it
     # Left and right exchanged is no mixture (``ConsistentSides`` undoes it).
     mirror = [MEDIAPIPE_33.names.index(n) for n in _mirrored(MEDIAPIPE_33.names)]
     guard = SameBody()
