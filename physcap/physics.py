@@ -116,8 +116,9 @@ class PhysicsConfig:
     # root's line of sight with this time constant: a planted foot stays where its anchor says,
     # so Stage I's depth noise (its body sliding along its lines of sight) is Stage I's error,
     # not motion, and following it would stretch and fold the legs between the held feet and
-    # the tracked root. 0 (the default): off.
-    planted_depth_time: float = 0.0
+    # the tracked root. 0: off (docs/physics-tuning.md: 0.1 against off on the bench's
+    # validation split, simulated footage and the lab take).
+    planted_depth_time: float = 0.1
     step: float = 0.01  # phi at 25 fps, s; at other rates n = round(1 / (fps * step)) steps of 1 / (fps * n)
     # Eq. 5's feed-forward qddot_kin: this gain times the change of the input velocity,
     # exponentially smoothed with each frame weighing velocity_smoothing (the raw causal
