@@ -18,10 +18,11 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -53,6 +54,8 @@ from .keypoint_file import KeypointRecording
 from .mocap import MocapPoints, load_points
 from .records import Keypoints
 
+T = TypeVar("T")
+R = TypeVar("R")
 # MediaPipe-33 landmarks of INPUT_POINTS, in that order (the others stay unseen).
 _LANDMARKS = [i for i, name in enumerate(MEDIAPIPE_33.names) if name in MEDIAPIPE_33.points]
 _HIPS = [INPUT_POINTS.index("l_hip"), INPUT_POINTS.index("r_hip")]
@@ -388,6 +391,15 @@ def judge_view(
     )
 
 
+def in_processes(function: Callable[[T], R], tasks: Sequence[T], jobs: int) -> list[R]:
+    """``function`` over ``tasks``, results in the tasks' order: here for one job, else in
+    ``jobs`` processes."""
+    if jobs == 1:
+        return [function(task) for task in tasks]
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        return list(pool.map(function, tasks))
+
+
 @dataclass(frozen=True, slots=True)
 class _ClipTask:
     path: Path
@@ -549,11 +561,7 @@ def check_floor(
         for p in paths
     ]
     started = time.perf_counter()
-    if jobs == 1:
-        done = [_check_clip(task) for task in tasks]
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            done = list(pool.map(_check_clip, tasks))
+    done = in_processes(_check_clip, tasks, jobs)
     views = tuple(v for results, _ in done for v in results)
     skipped = tuple(why for _, why in done if why)
     seconds = time.perf_counter() - started

@@ -22,8 +22,7 @@ import json
 import tempfile
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +32,14 @@ from .contact_data import clip_category, read_descriptions, rolled_camera_rotati
 from .contacts import INPUT_POINTS
 from .conventions import MEDIAPIPE_33
 from .errors import ConfigError, FormatError, PhyscapError
-from .floor_check import MEASURED_ERRORS, RANDOM_CAMERA, DetectorErrorModel, SyntheticView, synthetic_view
+from .floor_check import (
+    MEASURED_ERRORS,
+    RANDOM_CAMERA,
+    DetectorErrorModel,
+    SyntheticView,
+    in_processes,
+    synthetic_view,
+)
 from .footage import CalibratedCamera, Take
 from .footage_eval import POINTS, ViewInput, score_capture
 from .keypoint_file import KeypointRecording, save
@@ -125,7 +131,7 @@ def _simulate_clip(task: _ClipTask) -> tuple[list[dict[str, object]], str]:
             take, view_input, recording = simulated_take(view, task.path.stem)
             for setting in task.settings:
                 path = Path(scratch) / f"{task.path.stem}-{index}-{setting}.npz"
-                save(_without_intrinsics(recording) if setting == "default" else recording, path)
+                save(replace(recording, intrinsics=None) if setting == "default" else recording, path)
                 floor: str | Path = "auto"
                 if setting == "calibrated":
                     floor = path.with_suffix(".floor.json")
@@ -141,21 +147,6 @@ def _simulate_clip(task: _ClipTask) -> tuple[list[dict[str, object]], str]:
                 scores = score_capture(take, view_input, result)
                 rows.append(_row(task, index, setting, view, scores=scores, seconds=seconds))
     return rows, ""
-
-
-def _without_intrinsics(recording: KeypointRecording) -> KeypointRecording:
-    return KeypointRecording(
-        recording.convention,
-        recording.times,
-        recording.image_xy,
-        recording.positions,
-        recording.confidence,
-        recording.image_size,
-        recording.fps,
-        recording.root_relative,
-        None,
-        recording.source,
-    )
 
 
 def _row(
@@ -278,11 +269,7 @@ def simulate(
         for p in paths
     ]
     started = time.perf_counter()
-    if jobs == 1:
-        done = [_simulate_clip(task) for task in tasks]
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            done = list(pool.map(_simulate_clip, tasks))
+    done = in_processes(_simulate_clip, tasks, jobs)
     rows = [row for clip_rows, _ in done for row in clip_rows]
     return {
         "split": split if clips is None else None,
