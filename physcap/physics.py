@@ -402,8 +402,8 @@ class PhysicsOptimiser:
         q_kin = self._on_floor(self._correct_pose(q_kin, contacts), contacts.contacts)
         if first:  # the state starts at the first pose; its velocity is known one frame later
             self._q, self._q_kin_prev = self._out_of_floor(q_kin), q_kin.copy()
-        held = self._update_anchors(q_kin, contacts.contacts)
-        q_kin = self._follow_planted_depth(q_kin, held)
+        held, kinematic_points = self._update_anchors(q_kin, contacts.contacts)
+        q_kin = self._follow_planted_depth(q_kin, held, kinematic_points)
         given = rates is not None and pose.valid
         if given:
             qdot_kin, qddot_kin = (np.array(rate) for rate in rates)
@@ -461,9 +461,11 @@ class PhysicsOptimiser:
         velocities = self._qdot_kin_prev + (steps - 0.5 / self.n_steps) * (qdot_kin - self._qdot_kin_prev)
         return velocities, self._qddot_kin_prev + steps * (qddot_kin - self._qddot_kin_prev)
 
-    def _update_anchors(self, q_kin: FloatArray, flags: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    def _update_anchors(
+        self, q_kin: FloatArray, flags: NDArray[np.bool_]
+    ) -> tuple[NDArray[np.bool_], FloatArray]:
         """The points held this frame (flagged, and near their kinematic position or its line of
-        sight); their anchors."""
+        sight), with the kinematic contact frames' positions (4, 3); their anchors."""
         model, data = self._model, self._data
         pin.framesForwardKinematics(model, data, self._q)
         simulated = np.array([data.oMf[i].translation for i in self._contact_ids])
@@ -477,7 +479,7 @@ class PhysicsOptimiser:
             count = int(min(self._planted_frames[point], frames))
             rows = (self.report.frames - np.arange(count)) % frames
             self._anchor[point] = np.median(self._recent[rows, point], axis=0)
-        return held
+        return held, kinematic
 
     def _within_release(self, simulated: FloatArray, kinematic: FloatArray) -> NDArray[np.bool_]:
         """Whether each simulated point (4, 3) is close enough to its kinematic one (4, 3) to hold it:
@@ -754,11 +756,14 @@ class PhysicsOptimiser:
         q[:3] += self._sight_rise * covariance_z / covariance_z[2]
         return q
 
-    def _follow_planted_depth(self, q_kin: FloatArray, held: NDArray[np.bool_]) -> FloatArray:
-        """``q_kin`` moved along its root's line of sight by as much as its held points lie off
-        their anchors along it (least squares over the held points, horizontally: an anchor is
-        horizontal), followed at ``planted_depth_time``; with no point held the offset fades at
-        that rate. A shift along the line of sight keeps the body's place in the image."""
+    def _follow_planted_depth(
+        self, q_kin: FloatArray, held: NDArray[np.bool_], kinematic: FloatArray
+    ) -> FloatArray:
+        """``q_kin`` (its contact frames at ``kinematic``, (4, 3)) moved along its root's line of
+        sight by as much as its held points lie off their anchors along it (least squares over
+        the held points, horizontally: an anchor is horizontal), followed at
+        ``planted_depth_time``; with no point held the offset fades at that rate. A shift along
+        the line of sight keeps the body's place in the image."""
         cfg = self.config
         if self._camera is None or cfg.planted_depth_time == 0.0:
             return q_kin
@@ -767,8 +772,7 @@ class PhysicsOptimiser:
         sight /= np.linalg.norm(sight)
         target = 0.0
         if held.any():
-            points = self.character.contact_points(q_kin)
-            off_anchor = self._anchor[held] - points[held, :2]
+            off_anchor = self._anchor[held] - kinematic[held, :2]
             target = float(
                 np.sum(off_anchor @ sight[:2]) / (np.count_nonzero(held) * (sight[:2] @ sight[:2]))
             )
