@@ -330,17 +330,21 @@ class ConsistentSides:
     geometry and exchanges the labels too: on the calibrated lab take's cam02 (frames 41-59
     swapped against the truth) its 3D with the labels exchanged back lay 0.12-0.18 m (mean
     per point) from the truth's, with the depth also reflected about the hips 0.29-0.35 m.
-    Per frame, the 2D keypoints are compared with the last frame's as labelled and with left
+    Per frame, the 2D keypoints are compared with the reference's as labelled and with left
     and right exchanged, and so are the 3D ones; a frame is swapped back when both fit at
     least ``ratio`` times better exchanged. One view alone is not enough: in the 640x480
     version of sports2d, where the man is a third of the size, the 2D labels and the 3D
-    disagreed for 15 frames, and following either alone swapped 0.5-1.6 s. The frames where
-    the detector comes back are left as they are (sports2d frame 73: neither labelling fits
-    the last frame's). A swap is undone only once the sides have been consistent for
-    ``settle`` seconds (a first detection can be the swapped one), and one held for
-    ``accept_after`` seconds is taken as the detector's truth (the mistakes seen last 1-7
-    frames); after a gap of ``max_gap`` seconds without the subject, the next frame starts
-    afresh.
+    disagreed for 15 frames, and following either alone swapped 0.5-1.6 s. The reference is
+    the last frame whose sides were clear (both fit one way ``ratio`` times better), as
+    output: the frames where the detector changes its mind fit neither labelling, are left
+    as they are and are not compared against (lab cam02 at 60 fps: swapped in frames 41-59,
+    61, 65 and 67-73 against the truth, frames 60 and 74 neither; compared with the last frame,
+    61, 65 and 67-73 were taken as given after frame 60 had been; with the last clear one,
+    every swapped frame is undone). A swap is undone only once the sides have been
+    consistent for ``settle`` seconds (a first detection can be the swapped one), and one
+    held for ``accept_after`` seconds is taken as the detector's truth (the mistakes seen
+    last 1-19 frames); a reference older than ``max_gap`` seconds (the subject unseen, or
+    sides unclear that long) is not trusted, and the next frame starts afresh.
     """
 
     def __init__(
@@ -352,56 +356,70 @@ class ConsistentSides:
             )
         self.ratio, self.settle, self.accept_after, self.max_gap = ratio, settle, accept_after, max_gap
         self.corrected = 0  # frames swapped back
-        self._last: Keypoints | None = None
+        self._reference: Keypoints | None = None  # the last frame whose sides were clear, as output
         self._consistent_since = -np.inf
         self._swapped_since = np.inf
 
     def correct(self, keypoints: Keypoints) -> Keypoints:
-        """``keypoints``, or their sides exchanged back when they swapped from the last frame's."""
+        """``keypoints``, or their sides exchanged back when they swapped from the reference's."""
         if not has_person(keypoints):
             return keypoints
-        last, t = self._last, keypoints.t
-        self._last = keypoints
-        if last is None or t - last.t > self.max_gap or last.convention != keypoints.convention:
-            self._consistent_since, self._swapped_since = t, np.inf
-            return keypoints
+        reference, t = self._reference, keypoints.t
+        if (
+            reference is None
+            or t - reference.t > self.max_gap
+            or reference.convention != keypoints.convention
+        ):
+            return self._start(keypoints)
         mirror = mirror_indices(keypoints.convention)
         # Paired keypoints only, each as sure as its least sure pair member in either frame.
-        weight = np.minimum(np.minimum(keypoints.confidence, keypoints.confidence[mirror]), last.confidence)
+        weight = np.minimum(
+            np.minimum(keypoints.confidence, keypoints.confidence[mirror]), reference.confidence
+        )
         weight[mirror == np.arange(len(mirror))] = 0.0
         exchanged = keypoints.positions[mirror]
 
         def centred(points: np.ndarray) -> np.ndarray:
             return points - points.mean(axis=0)
 
-        views = (
-            self._fits_better(weight, keypoints.image_xy[mirror], keypoints.image_xy, last.image_xy),
-            self._fits_better(
-                weight, centred(exchanged), centred(keypoints.positions), centred(last.positions)
+        verdicts = {
+            self._verdict(weight, keypoints.image_xy[mirror], keypoints.image_xy, reference.image_xy),
+            self._verdict(
+                weight, centred(exchanged), centred(keypoints.positions), centred(reference.positions)
             ),
-        )
-        if not all(views):
+        }
+        if verdicts != {1}:
             self._swapped_since = np.inf
+            if verdicts == {-1}:
+                self._reference = keypoints
             return keypoints
         self._swapped_since = min(self._swapped_since, t)
         if t - self._consistent_since < self.settle or t - self._swapped_since >= self.accept_after:
             # Too little history to trust the last frames over this one, or a swap held too long
             # to be the detector's mistake: the given sides start a new consistent run.
-            self._consistent_since, self._swapped_since = t, np.inf
-            return keypoints
+            return self._start(keypoints)
         self.corrected += 1
-        self._last = replace(
+        self._reference = replace(
             keypoints,
             image_xy=keypoints.image_xy[mirror],
             positions=exchanged,
             confidence=keypoints.confidence[mirror],
         )
-        return self._last
+        return self._reference
 
-    def _fits_better(
-        self, weight: np.ndarray, exchanged: np.ndarray, given: np.ndarray, last: np.ndarray
-    ) -> bool:
-        """Whether ``exchanged`` is at least ``ratio`` times nearer ``last`` than ``given`` is."""
-        return float(weight @ np.linalg.norm(exchanged - last, axis=1)) < self.ratio * float(
-            weight @ np.linalg.norm(given - last, axis=1)
-        )
+    def _start(self, keypoints: Keypoints) -> Keypoints:
+        """``keypoints`` as given, the reference of a new consistent run."""
+        self._reference = keypoints
+        self._consistent_since, self._swapped_since = keypoints.t, np.inf
+        return keypoints
+
+    def _verdict(
+        self, weight: np.ndarray, exchanged: np.ndarray, given: np.ndarray, reference: np.ndarray
+    ) -> int:
+        """1 when ``exchanged`` is at least ``ratio`` times nearer ``reference`` than ``given`` is,
+        -1 when ``given`` is so much nearer, 0 when neither is."""
+        to_exchanged = float(weight @ np.linalg.norm(exchanged - reference, axis=1))
+        to_given = float(weight @ np.linalg.norm(given - reference, axis=1))
+        if to_exchanged < self.ratio * to_given:
+            return 1
+        return -1 if to_given < self.ratio * to_exchanged else 0

@@ -13,10 +13,13 @@ import numpy as np
 import pytest
 from shared_paths import DATA
 
+from physcap.conventions import MEDIAPIPE_33, other_side
+from physcap.detect import ConsistentSides, MediaPipePose
 from physcap.errors import ConfigError, FormatError
 from physcap.footage import TRC_TO_LAB, load_take
 from physcap.footage_eval import POINTS, evaluate_take, score_pose
 from physcap.settings import load_settings
+from physcap.sources import open_source
 
 # Every test here takes seconds (captures, subprocesses, servers): left out of make test-fast.
 pytestmark = pytest.mark.slow
@@ -143,3 +146,31 @@ def test_the_command_refuses_a_misspelt_stage_setting_before_any_work() -> None:
     )
     assert result.returncode == 2 and "did you mean 'sight_depth_error'" in result.stderr
     assert "detecting" not in result.stdout
+
+
+def test_the_detectors_left_right_swaps_on_the_real_take_are_all_undone(take) -> None:
+    # MediaPipe exchanges the subject's sides in cam02 for 41 of its 100 frames, in runs broken
+    # by frames that fit neither labelling. A frame counts as swapped when its 2D labels lie
+    # at least twice as near the truth's other side as the truth's own side (and as given when
+    # the other way round); every swapped one must be undone and no other.
+    camera = take.cameras["cam02"]
+    landmarks = [MEDIAPIPE_33.index(landmark) for _, landmark in POINTS.values()]
+    names = list(POINTS)
+    other = [names.index(other_side(name)) for name in names]
+    truth = camera.project(truth_points(take))
+    sides = ConsistentSides()
+    swapped, given, undone = [], [], []
+    with open_source(take.videos["cam02"]) as frames, MediaPipePose() as detector:
+        for index, frame in enumerate(frames):
+            keypoints = detector.process(frame)
+            xy = keypoints.image_xy[landmarks]
+            as_labelled = np.linalg.norm(xy - truth[index], axis=1).mean()
+            exchanged = np.linalg.norm(xy - truth[index][other], axis=1).mean()
+            if exchanged < 0.5 * as_labelled:
+                swapped.append(index)
+            elif as_labelled < 0.5 * exchanged:
+                given.append(index)
+            if sides.correct(keypoints) is not keypoints:
+                undone.append(index)
+    assert len(swapped) >= 30 and len(swapped) + len(given) >= 95
+    assert set(swapped) <= set(undone) and not set(given) & set(undone)

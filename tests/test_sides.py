@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from physcap import keypoint_file
-from physcap.conventions import mirror_indices
+from physcap.conventions import keypoint_set, mirror_indices
 from physcap.detect import ConsistentSides
 from physcap.errors import ConfigError
 from physcap.records import Keypoints
@@ -60,6 +60,37 @@ def test_a_short_swap_is_undone(frames: list[Keypoints]) -> None:
     out = corrected(given, sides)
     assert sides.corrected == 6
     assert all(same(o, k) for o, k in zip(out, frames))
+
+
+def test_a_frame_that_fits_neither_labelling_does_not_end_the_swap(frames: list[Keypoints]) -> None:
+    # The detector changing its mind: in frame 103 only the legs are exchanged, so neither
+    # labelling fits the frame before (as lab cam02's frames 60 and 74 fit neither); the swap
+    # goes on after it and must still be undone.
+    mirror = mirror_indices(frames[0].convention)
+    names = keypoint_set(frames[0].convention).names
+    legs = [
+        i
+        for i, name in enumerate(names)
+        if any(part in name for part in ("hip", "knee", "ankle", "heel", "foot"))
+    ]
+    half = np.arange(len(mirror))
+    half[legs] = mirror[legs]
+
+    def partly(keypoints: Keypoints) -> Keypoints:
+        return replace(
+            keypoints,
+            image_xy=keypoints.image_xy[half],
+            confidence=keypoints.confidence[half],
+            positions=keypoints.positions[half],
+        )
+
+    given = [swapped(k) if 100 <= i < 108 and i != 103 else k for i, k in enumerate(frames)]
+    given[103] = partly(frames[103])
+    sides = ConsistentSides()
+    out = corrected(given, sides)
+    assert sides.corrected == 7
+    assert out[103] is given[103]
+    assert all(same(o, k) for i, (o, k) in enumerate(zip(out, frames)) if i != 103)
 
 
 def test_a_swap_seen_in_one_view_only_is_left_alone(frames: list[Keypoints]) -> None:
