@@ -149,7 +149,7 @@ def test_the_command_refuses_a_misspelt_stage_setting_before_any_work() -> None:
 
 
 def test_the_detectors_left_right_swaps_on_the_real_take_are_all_undone(take) -> None:
-    # MediaPipe exchanges the subject's sides in cam02 for 41 of its 100 frames, in runs broken
+    # MediaPipe exchanges the subject's sides in cam02 in 30 of its 100 frames, in runs broken
     # by frames that fit neither labelling. A frame counts as swapped when its 2D labels lie
     # at least twice as near the truth's other side as the truth's own side (and as given when
     # the other way round); every swapped one must be undone and no other.
